@@ -1,0 +1,1 @@
+"""Pure POMDP math: model, belief, Cassandra format, policies, solvers and simulation."""
