@@ -143,7 +143,8 @@ class Pomdp:
             raise ModelError(f"initial belief: shape {b0.shape}, expected ({nS},)")
         if not np.all(np.isfinite(b0)) or np.any(b0 < 0) or abs(b0.sum() - 1.0) > TOLERANCE:
             raise ModelError(f"initial belief: must be finite, non-negative and sum to 1 (sums to {b0.sum():.9g})")
-        set_("initial", b0 / b0.sum())
+        total = b0.sum()
+        set_("initial", b0 if abs(total - 1.0) <= 1e-12 else b0 / total)
 
     # sizes -------------------------------------------------------------------------------
     @property

@@ -1,0 +1,219 @@
+"""The ``layers`` command: one entry point, one subcommand per job.
+
+Only this module (and each layer's ``node.py``) touches files, the clock and the terminal; the
+math it calls takes arrays and returns arrays.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+log = logging.getLogger("layers")
+
+EPILOG_SOLVE = """example:
+  layers solve kb/models/tiger.pomdp --solver qmdp --out tiger.npz
+  layers solve Hallway2.pomdp --solver fib --time-limit 10 --json
+"""
+EPILOG_EVALUATE = """example:
+  layers evaluate kb/models/tiger.pomdp tiger.npz --runs 5000 --horizon 100 --seed 1
+  layers evaluate Hallway.pomdp hallway.policy --json     (a SARSOP .policy file)
+"""
+
+
+class CliError(Exception):
+    """A problem the user can fix; printed as one line, exit status 2."""
+
+
+# models and policies ---------------------------------------------------------------------
+def load_model(path: str):
+    """A model from a Cassandra ``.POMDP`` file (or, later, a kb scenario directory)."""
+    from layers.pomdp import cassandra
+
+    p = Path(path)
+    if not p.exists():
+        raise CliError(f"{path}: no such file")
+    if p.is_dir():
+        raise CliError(f"{path}: is a directory; expected a .POMDP file")
+    return cassandra.read(p)
+
+
+def _write_policy(policy, path: str, model) -> None:
+    from layers.pomdp import policy_file
+
+    if path.endswith(".policy"):
+        if policy.meta.get("execution") == "most-likely-state":
+            raise CliError(f"{path}: this policy is executed on the most likely state, which SARSOP's "
+                           ".policy format cannot record; write it in our format instead (e.g. policy.npz)")
+        policy_file.write_sarsop(policy, path, model_name=model.name)
+    else:
+        policy_file.save(policy, path, model=model)
+
+
+# solve -----------------------------------------------------------------------------------
+class _Progress:
+    """Prints a progress line at most once a second, to stderr, for long solves."""
+
+    def __init__(self, enabled: bool) -> None:
+        self.enabled = enabled
+        self.last = time.monotonic()
+
+    def __call__(self, iteration: int, residual: float, elapsed_s: float) -> None:
+        now = time.monotonic()
+        if self.enabled and now - self.last >= 1.0:
+            self.last = now
+            print(f"  {elapsed_s:7.1f} s  iteration {iteration:6d}  residual {residual:.3g}", file=sys.stderr)
+
+
+def cmd_solve(args: argparse.Namespace) -> int:
+    from layers.pomdp import solvers
+
+    if args.solver not in solvers.SOLVERS:
+        from layers.pomdp.model import suggest
+
+        raise CliError(
+            f"--solver: unknown solver '{args.solver}'{suggest(args.solver, list(solvers.SOLVERS))}; "
+            f"expected one of {', '.join(solvers.SOLVERS)}"
+        )
+    t0 = time.perf_counter()
+    model = load_model(args.model)
+    t_load = time.perf_counter() - t0
+    if not args.json:
+        print(f"{args.model}: {model.n_states} states, {model.n_actions} actions, "
+              f"{model.n_observations} observations, discount {model.discount:g} (read in {t_load:.2f} s)")
+    if model.discount >= 1.0 and args.horizon is None:
+        raise CliError(f"{args.model}: discount is 1, so no infinite-horizon value exists; "
+                       "give --horizon H to solve for H steps")
+    lim = solvers.Limits(args.time_limit, args.precision, args.horizon, _Progress(not args.json))
+    t1 = time.perf_counter()
+    result = solvers.solve(model, args.solver, lim)
+    elapsed = time.perf_counter() - t1
+    if args.out:
+        _write_policy(result.policy, args.out, model)
+    summary = {
+        "model": args.model,
+        "solver": args.solver,
+        "states": model.n_states,
+        "actions": model.n_actions,
+        "observations": model.n_observations,
+        "lower": result.lower,
+        "upper": result.upper,
+        "time_s": round(elapsed, 6),
+        "alpha_vectors": len(result.policy),
+        "policy": args.out,
+        "value": result.policy.value(model.initial),
+        "bound": result.policy.meta.get("bound"),
+        "converged": result.policy.meta.get("converged"),
+    }
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        fmt = lambda v: "unknown" if v is None else f"{v:.6g}"  # noqa: E731
+        print(f"{args.solver}: lower {fmt(result.lower)}, upper {fmt(result.upper)} at the initial belief, "
+              f"{len(result.policy)} alpha vectors, {elapsed:.2f} s"
+              + ("" if summary["converged"] in (None, True) else " (stopped before converging)"))
+        if args.out:
+            print(f"policy written to {args.out}")
+    return 0
+
+
+# evaluate --------------------------------------------------------------------------------
+def cmd_evaluate(args: argparse.Namespace) -> int:
+    from layers.pomdp import policy_file, simulate, solvers
+
+    model = load_model(args.model)
+    if not Path(args.policy).exists():
+        raise CliError(f"{args.policy}: no such file")
+    policy = policy_file.load_any(args.policy)
+    policy.check(model.n_states, model.n_actions)
+    rule = solvers.execution_policy(policy)
+    t0 = time.perf_counter()
+    ev = simulate.evaluate(model, rule, runs=args.runs, horizon=args.horizon, rng=np.random.default_rng(args.seed))
+    elapsed = time.perf_counter() - t0
+    out = {"mean": ev.mean, "ci95": ev.ci95, "runs": ev.runs, "horizon": ev.horizon,
+           "seed": args.seed, "time_s": round(elapsed, 6)}
+    if args.json:
+        print(json.dumps(out))
+    else:
+        print(f"{args.policy} on {args.model}: mean discounted return {ev.mean:.6g} ± {ev.ci95:.3g} (95%), "
+              f"{ev.runs} runs of {ev.horizon} steps, seed {args.seed}, {elapsed:.2f} s")
+    return 0
+
+
+# the parser ------------------------------------------------------------------------------
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not an integer") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"{value}: expected an integer >= 1")
+    return value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    from layers.pomdp import solvers
+
+    parser = argparse.ArgumentParser(
+        prog="layers",
+        description="A distributed three-layer decision-making system for a service robot.",
+        epilog="run 'layers COMMAND --help' for the options and an example of each command",
+    )
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    s = sub.add_parser("solve", help="compute a policy for a POMDP", epilog=EPILOG_SOLVE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Solve MODEL with a solver: " + "; ".join(
+                           f"{k}: {d}" for k, (_, d) in solvers.SOLVERS.items()))
+    s.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file")
+    s.add_argument("--solver", required=True, metavar="NAME", help=f"one of: {', '.join(solvers.SOLVERS)}")
+    s.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="stop after SEC seconds")
+    s.add_argument("--precision", type=float, default=1e-6, metavar="EPS", help="convergence precision (default 1e-6)")
+    s.add_argument("--horizon", type=_positive_int, default=None, metavar="H",
+                   help="solve for H steps (a finite horizon; required when the discount is 1)")
+    s.add_argument("--out", default=None, metavar="POLICY",
+                   help="write the policy: ours (.npz) or SARSOP's XML when the name ends in .policy")
+    s.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    s.set_defaults(func=cmd_solve)
+
+    e = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a policy", epilog=EPILOG_EVALUATE,
+                       formatter_class=argparse.RawDescriptionHelpFormatter,
+                       description="Simulate POLICY on MODEL and report the mean discounted return with its 95% interval.")
+    e.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file")
+    e.add_argument("policy", metavar="POLICY", help="a policy file: ours (.npz) or SARSOP's .policy XML")
+    e.add_argument("--runs", type=_positive_int, default=1000, metavar="N", help="number of runs (default 1000)")
+    e.add_argument("--horizon", type=_positive_int, default=100, metavar="H", help="steps per run (default 100)")
+    e.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
+    e.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
+    e.set_defaults(func=cmd_evaluate)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
+                        format="%(levelname)s %(name)s: %(message)s")
+    try:
+        return args.func(args)
+    except CliError as exc:
+        print(f"layers {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except ValueError as exc:  # model, format and policy errors name their file and line
+        print(f"layers {args.command}: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"layers {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

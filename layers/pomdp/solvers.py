@@ -1,0 +1,99 @@
+"""The registry of solvers that ``layers solve --solver NAME`` can run.
+
+Each entry takes a model and its limits and returns a :class:`Solved`: the policy to write, and
+honest bounds at the initial belief (``lower`` a value some policy is guaranteed to reach,
+``upper`` a value no policy can beat; either may be unknown).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Callable
+
+import numpy as np
+
+from layers.pomdp import bounds, mdp
+from layers.pomdp.model import ModelError, Pomdp, suggest
+from layers.pomdp.policy import AlphaPolicy
+
+Progress = Callable[[int, float, float], None]
+
+
+@dataclass(frozen=True)
+class Limits:
+    """When to stop: a time limit, a precision, and a horizon (required when the discount is 1)."""
+
+    time_limit_s: float | None = None
+    precision: float = 1e-6
+    horizon: int | None = None
+    progress: Progress | None = None
+
+    def kwargs(self, with_progress: bool = True) -> dict:
+        out = {"precision": self.precision, "time_limit_s": self.time_limit_s, "max_iter": self.horizon}
+        if with_progress:
+            out["progress"] = self.progress
+        return out
+
+
+@dataclass(frozen=True)
+class Solved:
+    policy: AlphaPolicy
+    lower: float | None
+    upper: float | None
+
+
+def _bounded(m: Pomdp, p: AlphaPolicy, other: AlphaPolicy | None = None) -> Solved:
+    """Read each policy's own bound off its meta ("upper", "lower" or "none")."""
+    found: dict[str, float | None] = {"lower": None, "upper": None}
+    for q in (p, other):
+        if q is not None and q.meta.get("bound") in found:
+            found[q.meta["bound"]] = q.value(m.initial)
+    return Solved(p, found["lower"], found["upper"])
+
+
+def _blind_lower(m: Pomdp, lim: Limits) -> AlphaPolicy:
+    """Blind policies, run beside the upper-bound solvers so that they report a lower bound too."""
+    return bounds.blind_policy(m, **lim.kwargs(with_progress=False))
+
+
+def _qmdp(m: Pomdp, lim: Limits) -> Solved:
+    return _bounded(m, mdp.qmdp(m, **lim.kwargs()), _blind_lower(m, lim))
+
+
+def _mdp(m: Pomdp, lim: Limits) -> Solved:
+    s = _bounded(m, mdp.qmdp(m, **lim.kwargs()), _blind_lower(m, lim))
+    meta = {**s.policy.meta, "solver": "mdp", "execution": "most-likely-state"}
+    return Solved(AlphaPolicy(s.policy.vectors, s.policy.actions, meta), s.lower, s.upper)
+
+
+def _fib(m: Pomdp, lim: Limits) -> Solved:
+    return _bounded(m, bounds.fast_informed_bound(m, **lim.kwargs()), _blind_lower(m, lim))
+
+
+def _blind(m: Pomdp, lim: Limits) -> Solved:
+    return _bounded(m, bounds.blind_policy(m, **lim.kwargs()))
+
+
+SOLVERS: dict[str, tuple[Callable[[Pomdp, Limits], Solved], str]] = {
+    "qmdp": (_qmdp, "QMDP: MDP Q-values read as alpha vectors (an upper bound)"),
+    "mdp": (_mdp, "MDP value iteration, executed on the most likely state"),
+    "fib": (_fib, "fast informed bound (Hauskrecht 2000; an upper bound tighter than QMDP)"),
+    "blind": (_blind, "blind policies: one action forever (a lower bound)"),
+}
+
+
+def solve(m: Pomdp, solver: str, lim: Limits) -> Solved:
+    try:
+        run, _ = SOLVERS[solver]
+    except KeyError:
+        raise ModelError(f"unknown solver '{solver}'{suggest(solver, list(SOLVERS))}; expected one of {', '.join(SOLVERS)}") from None
+    return run(m, lim)
+
+
+def execution_policy(p: AlphaPolicy) -> mdp.MostLikelyState | AlphaPolicy:
+    """The rule a saved policy asks to be executed with (alpha vectors unless it says otherwise)."""
+    if p.meta.get("execution") == "most-likely-state":
+        Q = np.zeros((int(p.actions.max()) + 1, p.n_states))
+        Q[p.actions] = p.vectors
+        return mdp.MostLikelyState(Q)
+    return p

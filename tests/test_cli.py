@@ -1,0 +1,63 @@
+"""The `layers` command as a user calls it: exit status, JSON keys, errors naming what was wrong."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from layers.cli import main
+
+REPO = Path(__file__).resolve().parents[1]
+TIGER = str(REPO / "kb" / "models" / "tiger.pomdp")
+
+
+def run_json(capsys, *argv: str) -> dict:
+    assert main(list(argv)) == 0
+    return json.loads(capsys.readouterr().out)
+
+
+def test_solve_json_reports_honest_bounds_around_the_optimum(capsys, tmp_path):
+    out = tmp_path / "tiger.npz"
+    r = run_json(capsys, "solve", TIGER, "--solver", "fib", "--out", str(out), "--json")
+    for key in ("model", "solver", "states", "actions", "observations", "lower", "upper", "time_s", "alpha_vectors", "policy"):
+        assert key in r
+    assert (r["states"], r["actions"], r["observations"]) == (2, 3, 2)
+    # tiger.95 is worth 19.3711 at the uniform belief (SARSOP, converged); FIB is above, blind below
+    assert r["lower"] <= 19.3711 <= r["upper"]
+    assert r["upper"] == pytest.approx(8.5 / 0.0975, abs=1e-4)
+    assert r["policy"] == str(out) and out.exists()
+
+
+def test_evaluate_json_of_a_written_policy(capsys, tmp_path):
+    out = tmp_path / "tiger.policy"
+    run_json(capsys, "solve", TIGER, "--solver", "qmdp", "--out", str(out), "--json")
+    r = run_json(capsys, "evaluate", TIGER, str(out), "--runs", "2000", "--horizon", "60", "--seed", "3", "--json")
+    assert set(r) >= {"mean", "ci95", "runs", "horizon"}
+    assert (r["runs"], r["horizon"]) == (2000, 60)
+    # QMDP on tiger listens until confident: its return is positive but cannot beat the optimum
+    assert 0 < r["mean"] < 19.3711 + r["ci95"]
+    again = run_json(capsys, "evaluate", TIGER, str(out), "--runs", "2000", "--horizon", "60", "--seed", "3", "--json")
+    assert again["mean"] == r["mean"]
+
+
+def test_errors_name_what_was_wrong(capsys, tmp_path):
+    assert main(["solve", TIGER, "--solver", "qmpd"]) == 2
+    assert "unknown solver 'qmpd'; did you mean 'qmdp'?" in capsys.readouterr().err
+    assert main(["solve", str(tmp_path / "missing.pomdp"), "--solver", "qmdp"]) == 2
+    assert "missing.pomdp: no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.pomdp"
+    bad.write_text("discount: 0.9\nvalues: reward\nstates: 2\nactions: 1\nobservations: 1\nT: 0\n0.5 0.5\n0.3 0.3\n")
+    assert main(["solve", str(bad), "--solver", "qmdp"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.pomdp:" in err and "sums to 0.6" in err
+    assert main(["solve", TIGER, "--solver", "mdp", "--out", str(tmp_path / "m.policy")]) == 2
+    assert "most likely state" in capsys.readouterr().err
+
+
+def test_console_script_help_shows_an_example():
+    out = subprocess.run([sys.executable, "-m", "layers.cli", "solve", "--help"], capture_output=True, text=True)
+    assert out.returncode == 0 and "example:" in out.stdout and "--solver" in out.stdout
