@@ -27,12 +27,13 @@ except ValueError as exc:
     print(json.dumps({"error": str(exc).splitlines()[0]}))
     sys.exit(0)
 t1 = time.perf_counter()
-p = mdp.qmdp(m, precision=1e-6)
+horizon = 100 if m.discount >= 1.0 else None  # undiscounted: a 100-step value
+p = mdp.qmdp(m, precision=1e-6, max_iter=horizon)
 t2 = time.perf_counter()
 print(json.dumps({
     "S": m.n_states, "A": m.n_actions, "O": m.n_observations, "sparse": m.sparse,
     "parse_s": t1 - t0, "qmdp_s": t2 - t1, "qmdp": p.value(m.initial),
-    "converged": p.meta.get("converged"),
+    "converged": p.meta.get("converged"), "horizon": horizon,
     "rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
 }))
 """
@@ -60,7 +61,8 @@ def main() -> int:
         if "error" in r:
             print(f"{name:48} refused: {r['error']}")
             continue
-        flag = "" if r["converged"] in (None, True) else " (not converged)"
+        flag = f" ({r['horizon']}-step value: discount 1)" if r.get("horizon") else (
+            "" if r["converged"] in (None, True) else " (not converged)")
         print(f"{name:48} {r['S']:>6} {r['A']:>4} {r['O']:>4} {'sparse' if r['sparse'] else 'dense':>6} "
               f"{r['parse_s']:>8.3f} {r['rss_mb']:>8.0f} {r['qmdp_s']:>8.3f} {r['qmdp']:>12.6g}{flag}", flush=True)
     return 0

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from conftest import tiger_model
+from tests.conftest import tiger_model
 from layers.pomdp.belief import observation_probability, update, update_batch
 from layers.pomdp.model import ImpossibleObservation, Pomdp
 

@@ -9,11 +9,11 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import tiger_model
+from tests.conftest import tiger_model
 from layers.pomdp.bounds import blind_policy, fast_informed_bound, fib_backup
 from layers.pomdp.mdp import qmdp
 from layers.pomdp.model import Pomdp
-from test_mdp import chain, random_model
+from tests.pomdp.test_mdp import chain, random_model
 
 TIGER_OPTIMUM = 19.3711  # SARSOP, converged, at the uniform belief (pomdp-benchmarks/REFERENCE.md)
 # FIB on tiger, worked out by hand. Listening keeps the state, so its FIB backup equals the MDP's:

@@ -7,7 +7,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from conftest import tiger_model
+from tests.conftest import tiger_model
 from layers.pomdp.mdp import MostLikelyState, bellman, qmdp, value_iteration
 from layers.pomdp.model import ModelError, Pomdp
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from conftest import tiger_model
+from tests.conftest import tiger_model
 from layers.pomdp.model import ModelError, Pomdp, dense_stack
 
 

@@ -12,7 +12,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from conftest import tiger_model
+from tests.conftest import tiger_model
 from layers.pomdp.model import ModelError
 from layers.pomdp.policy import AlphaPolicy
 from layers.pomdp.policy_file import (

@@ -9,7 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
-from conftest import tiger_model
+from tests.conftest import tiger_model
 from layers.pomdp.belief import update
 from layers.pomdp.model import ModelError, Pomdp
 from layers.pomdp.policy import AlphaPolicy
