@@ -31,7 +31,10 @@ import time
 
 import numpy as np
 
-from layers.pomdp.mdp import Progress, check_limits, fixed_point, solution_meta, value_iteration
+from layers.pomdp.mdp import (
+    ITERATIONS_BEFORE_SOLVE, FixedPoint, Progress, check_limits, fixed_point, fixed_policy_value, solution_meta,
+    value_iteration,
+)
 from layers.pomdp.model import Pomdp
 from layers.pomdp.policy import AlphaPolicy
 
@@ -106,6 +109,16 @@ def blind_backup(m: Pomdp, alpha: np.ndarray) -> np.ndarray:
     return out
 
 
+def _blind_solved(m: Pomdp, fp: FixedPoint) -> FixedPoint:
+    """Each blind policy's value solved exactly, (I − γ T[a]) alpha_a = R[a], shifted down by its
+    certified error γ·r/(1 − γ) (r the residual) so that rounding cannot lift it above the truth."""
+    start = time.perf_counter()
+    alpha = np.stack([fixed_policy_value(m, np.full(m.n_states, a)) for a in range(m.n_actions)])
+    residual = float(np.max(np.abs(blind_backup(m, alpha) - alpha)))
+    error = m.discount * residual / (1.0 - m.discount)
+    return FixedPoint(alpha - error, fp.iterations + 1, residual, error, True, fp.elapsed_s + time.perf_counter() - start)
+
+
 def blind_policy(
     m: Pomdp,
     *,
@@ -123,10 +136,15 @@ def blind_policy(
         alpha0 = np.full(m.R.shape, m.R.min() / (1.0 - m.discount))
     else:
         alpha0 = np.zeros(m.R.shape)
+    cap = max_iter
+    if m.discount < 1.0:
+        cap = ITERATIONS_BEFORE_SOLVE if max_iter is None else min(max_iter, ITERATIONS_BEFORE_SOLVE)
     fp = fixed_point(
         lambda alpha: blind_backup(m, alpha), alpha0, discount=m.discount, precision=precision,
-        max_iter=max_iter, time_limit_s=time_limit_s, progress=progress,
+        max_iter=cap, time_limit_s=time_limit_s, progress=progress,
     )
+    if not fp.converged and m.discount < 1.0 and fp.iterations == cap and (max_iter is None or max_iter > cap):
+        fp = _blind_solved(m, fp)
     if not fp.converged:
         log.info("blind_policy: '%s' stopped after %d iterations, residual %.3g", m.name, fp.iterations, fp.residual)
     return AlphaPolicy(fp.x, np.arange(m.n_actions), solution_meta("blind", "lower", m, fp, precision))

@@ -17,6 +17,12 @@ an upper bound on Q*, so the QMDP bound stays valid even when a time or iteratio
 solve early. For γ = 1 there is no such bound and no error estimate: the iteration starts from 0
 and ``max_iter`` is required; after k iterations Q is the optimal k-step (finite-horizon) value.
 
+Near-1 discounts. Value iteration needs about log(precision)/log(γ) iterations: millions at
+γ = 0.99999. When it has not converged after ``ITERATIONS_BEFORE_SOLVE`` iterations, it switches
+to policy iteration: the greedy policy's value is solved exactly, V = (I − γ T_π)^-1 R_π, until
+the policy is stable. The result is then shifted up by its certified error γ·r/(1 − γ), with r its
+Bellman residual, so that it stays an upper bound despite rounding.
+
 QMDP (Littman, Cassandra, Kaelbling 1995) reads the rows of Q as alpha vectors: V(b) =
 max_a Σ_s b(s) Q[a, s] ≥ V*(b), an upper bound on the optimal POMDP value (for γ < 1).
 """
@@ -30,6 +36,8 @@ from dataclasses import dataclass
 from typing import Callable
 
 import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spla
 
 from layers.pomdp.model import ModelError, Pomdp
 from layers.pomdp.policy import AlphaPolicy
@@ -140,11 +148,7 @@ class MdpSolution:
 
 def bellman(m: Pomdp, Q: np.ndarray) -> np.ndarray:
     """Q'[a, s] = R[a, s] + γ Σ_s' T[a, s, s'] max_a' Q[a', s'] (one product per action)."""
-    V = Q.max(axis=0)
-    out = np.empty_like(m.R)
-    for a in range(m.n_actions):
-        out[a] = m.R[a] + m.discount * np.asarray(m.trans(a) @ V)
-    return out
+    return bellman_of_values(m, Q.max(axis=0))
 
 
 def upper_start(m: Pomdp) -> np.ndarray:
@@ -152,6 +156,62 @@ def upper_start(m: Pomdp) -> np.ndarray:
     if m.discount < 1.0:
         return np.full(m.R.shape, m.R.max() / (1.0 - m.discount))
     return np.zeros(m.R.shape)
+
+
+ITERATIONS_BEFORE_SOLVE = 1000
+"""Value-iteration steps after which the fixed point is solved for by linear algebra instead."""
+
+
+def policy_matrix(m: Pomdp, policy: np.ndarray) -> tuple[np.ndarray | sp.csr_array, np.ndarray]:
+    """T_π[s, s'] = T[π(s), s, s'] and R_π[s] = R[π(s), s] of a deterministic policy π (S,)."""
+    states = np.arange(m.n_states)
+    R_pi = m.R[policy, states]
+    if not m.sparse:
+        return m.T[policy, states], R_pi
+    T_pi = sum(sp.diags_array((policy == a).astype(float)) @ m.trans(a) for a in range(m.n_actions))
+    return sp.csr_array(T_pi), R_pi
+
+
+def fixed_policy_value(m: Pomdp, policy: np.ndarray) -> np.ndarray:
+    """V_π = (I − γ T_π)^-1 R_π: the exact value of always doing π(s) in s (γ < 1)."""
+    T_pi, R_pi = policy_matrix(m, policy)
+    if isinstance(T_pi, np.ndarray):
+        return np.linalg.solve(np.eye(m.n_states) - m.discount * T_pi, R_pi)
+    A = sp.identity(m.n_states, format="csc") - m.discount * sp.csc_array(T_pi)
+    return np.asarray(spla.spsolve(A, R_pi))
+
+
+def policy_iteration(
+    m: Pomdp, Q: np.ndarray, *, time_limit_s: float | None, progress: Progress | None, first_iteration: int
+) -> FixedPoint | None:
+    """Policy iteration from the greedy policy of Q; None when the time runs out first.
+
+    The returned Q is shifted up by its certified error bound, so it bounds Q* from above.
+    """
+    start = time.perf_counter()
+    policy = np.argmax(Q, axis=0)
+    for k in range(1, 10 * m.n_states + 10):
+        Q = bellman_of_values(m, fixed_policy_value(m, policy))
+        best = np.argmax(Q, axis=0)
+        # keep the current action on ties, so that rounding cannot make the policy cycle
+        keep = Q[policy, np.arange(m.n_states)] >= Q[best, np.arange(m.n_states)] - 1e-12 * (1 + np.abs(Q).max())
+        new = np.where(keep, policy, best)
+        residual = float(np.max(np.abs(bellman(m, Q) - Q)))
+        elapsed = time.perf_counter() - start
+        if progress is not None:
+            progress(first_iteration + k - 1, residual, elapsed)
+        if np.array_equal(new, policy):
+            error = m.discount * residual / (1.0 - m.discount)
+            return FixedPoint(Q + error, k, residual, error, True, elapsed)
+        policy = new
+        if time_limit_s is not None and elapsed >= time_limit_s:
+            return None
+    return None
+
+
+def bellman_of_values(m: Pomdp, V: np.ndarray) -> np.ndarray:
+    """Q[a, s] = R[a, s] + γ Σ_s' T[a, s, s'] V(s')."""
+    return np.stack([m.R[a] + m.discount * np.asarray(m.trans(a) @ V) for a in range(m.n_actions)])
 
 
 def value_iteration(
@@ -171,10 +231,20 @@ def value_iteration(
     check_limits("value_iteration", m, precision, max_iter, time_limit_s)
     if m.discount >= 1.0:
         log.warning("value_iteration: '%s' is undiscounted; running %d steps (a finite horizon)", m.name, max_iter)
+    cap = max_iter
+    if m.discount < 1.0:
+        cap = ITERATIONS_BEFORE_SOLVE if max_iter is None else min(max_iter, ITERATIONS_BEFORE_SOLVE)
     fp = fixed_point(
         lambda Q: bellman(m, Q), upper_start(m), discount=m.discount, precision=precision,
-        max_iter=max_iter, time_limit_s=time_limit_s, progress=progress,
+        max_iter=cap, time_limit_s=time_limit_s, progress=progress,
     )
+    if not fp.converged and m.discount < 1.0 and fp.iterations == cap and (max_iter is None or max_iter > cap):
+        remaining = None if time_limit_s is None else max(0.0, time_limit_s - fp.elapsed_s)
+        log.info("value_iteration: '%s' not converged after %d iterations; solving by policy iteration", m.name, cap)
+        pi = policy_iteration(m, fp.x, time_limit_s=remaining, progress=progress, first_iteration=cap + 1)
+        if pi is not None:
+            fp = FixedPoint(pi.x, fp.iterations + pi.iterations, pi.residual, pi.error_bound,
+                            pi.error_bound < precision or pi.converged, fp.elapsed_s + pi.elapsed_s)
     if not fp.converged:
         log.info("value_iteration: '%s' stopped after %d iterations, residual %.3g", m.name, fp.iterations, fp.residual)
     return MdpSolution(fp.x, fp.x.max(axis=0), fp.iterations, fp.residual, fp.error_bound, fp.converged, m.discount)

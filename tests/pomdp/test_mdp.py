@@ -189,3 +189,32 @@ def test_most_likely_state_errors():
         MostLikelyState(np.array([[0.0, np.inf]]))
     with pytest.raises(ModelError, match=r"Q has shape \(3, 2\), the model has \(actions, states\) = \(3, 4\)"):
         MostLikelyState(np.zeros((3, 2))).check(4, 3)
+
+
+def test_near_one_discount_switches_to_policy_iteration_and_stays_a_bound():
+    """At γ = 0.99999 value iteration would need millions of steps; the solve is exact instead.
+
+    The optimum is found by enumerating all 2^3 deterministic policies and solving each."""
+    import itertools
+
+    from layers.pomdp import bounds
+
+    rng = np.random.default_rng(7)
+    T = rng.random((2, 3, 3)) + 0.05
+    T /= T.sum(axis=2, keepdims=True)
+    m = Pomdp(("a", "b", "c"), ("x", "y"), ("o",), T, np.ones((2, 3, 1)), rng.normal(size=(2, 3)),
+              0.99999, np.full(3, 1 / 3))
+    states = np.arange(3)
+
+    def value(pi):
+        return np.linalg.solve(np.eye(3) - m.discount * T[pi, states], m.R[pi, states])
+
+    best = np.max([value(np.array(pi)) for pi in itertools.product(range(2), repeat=3)], axis=0)
+    for model in (m, m.to_sparse()):
+        q = qmdp(model)
+        V = q.vectors.max(axis=0)
+        assert q.meta["converged"] and q.meta["iterations"] < 2000
+        assert np.all(V >= best) and np.allclose(V, best, rtol=1e-9, atol=0)
+        blind = bounds.blind_policy(model)
+        exact_blind = np.stack([value(np.full(3, a)) for a in range(2)])
+        assert np.all(blind.vectors <= exact_blind) and np.allclose(blind.vectors, exact_blind, rtol=1e-9, atol=0)
