@@ -219,3 +219,27 @@ def dense_stack(m: Pomdp, which: str) -> np.ndarray:
     """T or Z as one dense 3-D array (for small models and tests)."""
     st = m.T if which == "T" else m.Z
     return st if isinstance(st, np.ndarray) else np.stack([x.toarray() for x in st])
+
+
+def fingerprint(m: Pomdp) -> str:
+    """A SHA-256 of everything that defines the model (names, T, O, R, discount, initial belief).
+
+    Dense and sparse storage of the same numbers give the same fingerprint, so a policy cached
+    under it is found again whichever way the model was loaded.
+    """
+    import hashlib
+    import json
+
+    h = hashlib.sha256()
+    h.update(json.dumps([m.states, m.actions, m.observations, m.discount]).encode())
+    for stack in (m.T, m.Z):
+        for a in range(m.n_actions):
+            coo = sp.coo_array(stack[a])
+            coo.sum_duplicates()  # canonical (row-major) order, explicit zeros dropped
+            coo.eliminate_zeros()
+            order = np.lexsort((coo.col, coo.row))
+            for arr in (coo.row[order].astype(np.int64), coo.col[order].astype(np.int64), coo.data[order].astype(float)):
+                h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(np.ascontiguousarray(m.R).tobytes())
+    h.update(np.ascontiguousarray(m.initial).tobytes())
+    return h.hexdigest()

@@ -71,3 +71,14 @@ def test_unknown_name_suggests_the_closest():
     assert m.index("action", "open-left") == 1
     with pytest.raises(ModelError, match=r"unknown action 'opn-left'; did you mean 'open-left'\?"):
         m.index("action", "opn-left")
+
+
+def test_fingerprint_ignores_storage_and_sees_every_number():
+    from layers.pomdp.model import fingerprint
+
+    m = tiger_model()
+    assert fingerprint(m) == fingerprint(m.to_sparse())
+    assert fingerprint(m) != fingerprint(tiger_model(discount=0.9))
+    R = m.R.copy()
+    R[0, 0] = -1.0000001
+    assert fingerprint(m) != fingerprint(m.replace(R=R))
