@@ -1,0 +1,163 @@
+"""The one registry from key expression to message type and quality of service.
+
+Keys here are relative to the namespace (DESIGN.md, "Key expressions"): the bus prefixes
+``{ns}/``. Each :class:`Stream` names its message type and its :class:`Qos`:
+
+- measurements (localization, speech, activity, force-torque) are best effort and *drop* under
+  congestion: a fresher one follows 50 ms later;
+- commands and events (skill goals and statuses, decisions, the decide query, executed actions,
+  ground truth, faults) are reliable and *block* under congestion: losing one changes behaviour;
+- state (clock, features, belief, sequencer status) is reliable, blocks, and is *latched*: a
+  late joiner receives the last sample (the simulator waits on the belief at ``--rate max``, so
+  the clock and belief must not be lost);
+- diagnostics are best effort, dropped first, at background priority.
+"""
+
+from __future__ import annotations
+
+import difflib
+import functools
+from dataclasses import dataclass
+from typing import Literal
+
+from layers.transport import keyexpr
+from layers.transport.messages import (
+    Activity, Belief, Clock, DecideRequest, Decision, Diagnostics, Executed, FaultEvent,
+    Features, ForceTorque, Localization, Message, SequencerStatus, SkillGoal, SkillStatus,
+    Speech, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance,
+)
+
+DEFAULT_NAMESPACE = "robot"
+ALIVE = "alive"
+"""Relative prefix of liveliness tokens: ``{ns}/alive/{process}``."""
+
+Priority = Literal[
+    "real_time", "interactive_high", "interactive_low", "data_high", "data", "data_low", "background"
+]
+
+
+class UnknownKey(ValueError):
+    """A key matches no stream of the registry (or more than one); suggests the closest."""
+
+
+@dataclass(frozen=True)
+class Qos:
+    """Delivery of a stream: reliability, congestion control (block or drop), priority, latching."""
+
+    reliable: bool
+    block: bool
+    priority: Priority = "data"
+    latched: bool = False
+
+
+MEASUREMENT = Qos(reliable=False, block=False, priority="data")
+COMMAND = Qos(reliable=True, block=True, priority="interactive_high")
+STATE = Qos(reliable=True, block=True, priority="data_high", latched=True)
+EVENT = Qos(reliable=True, block=True, priority="data")
+BACKGROUND = Qos(reliable=False, block=False, priority="background")
+
+
+@dataclass(frozen=True)
+class Stream:
+    """A family of keys (``pattern``, relative), its message type and QoS.
+
+    For a queryable stream, ``kind`` is the request type and ``reply`` the reply type.
+    """
+
+    pattern: str
+    kind: type[Message]
+    qos: Qos
+    reply: type[Message] | None = None
+
+
+STREAMS: tuple[Stream, ...] = (
+    Stream("clock", Clock, STATE),
+    Stream("control/localization", Localization, MEASUREMENT),
+    Stream("control/speech", Speech, MEASUREMENT),
+    Stream("control/activity", Activity, MEASUREMENT),
+    Stream("control/force_torque", ForceTorque, MEASUREMENT),
+    Stream("control/skill/*/goal", SkillGoal, COMMAND),
+    Stream("control/skill/*/status", SkillStatus, COMMAND),
+    Stream("filter/features", Features, STATE),
+    Stream("filter/belief", Belief, STATE),
+    Stream("reasoner/decide", DecideRequest, COMMAND, reply=Decision),
+    Stream("reasoner/decision", Decision, COMMAND),
+    Stream("sequencer/status", SequencerStatus, STATE),
+    Stream("sequencer/executed", Executed, COMMAND),
+    Stream("sim/truth/intent", TruthIntent, EVENT),
+    Stream("sim/truth/utterance", TruthUtterance, EVENT),
+    Stream("sim/truth/gesture", TruthGesture, EVENT),
+    Stream("sim/truth/robot_pose", TruthRobotPose, EVENT),
+    Stream("sim/truth/cup", TruthCup, EVENT),
+    Stream("faults/**", FaultEvent, EVENT),
+    Stream("diagnostics/*", Diagnostics, BACKGROUND),
+)
+
+
+def _unknown(key: str, problem: str) -> UnknownKey:
+    close = difflib.get_close_matches(key, [s.pattern for s in STREAMS], n=1, cutoff=0.5)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    return UnknownKey(f"key '{key}' {problem}{hint}")
+
+
+@functools.lru_cache(maxsize=1024)
+def stream_for(key: str) -> Stream:
+    """The stream of relative key ``key``: a concrete key, or an expression within one stream.
+
+    ``control/skill/drive/goal`` and ``control/skill/*/goal`` give the skill-goal stream;
+    ``control/**`` spans several types and is refused (subscribe to it raw).
+    """
+    keyexpr.check(key)
+    matches = [s for s in STREAMS if keyexpr.includes(s.pattern, key)]
+    if len(matches) == 1:
+        return matches[0]
+    if matches:
+        raise _unknown(key, f"matches several streams {[s.pattern for s in matches]}")
+    spanned = [s.pattern for s in STREAMS if keyexpr.intersects(s.pattern, key)]
+    if spanned:
+        raise UnknownKey(
+            f"key '{key}' spans streams of different types {spanned}; "
+            "subscribe to each, or subscribe raw"
+        )
+    raise _unknown(key, "is not a key of the registry")
+
+
+def type_for(key: str) -> type[Message]:
+    """The message type published on relative key ``key``."""
+    return stream_for(key).kind
+
+
+def qos_for(key: str) -> Qos:
+    """The QoS of relative key ``key``."""
+    return stream_for(key).qos
+
+
+def check_namespace(ns: str) -> str:
+    """Return ``ns`` if it is a valid namespace: a concrete key expression, e.g. ``robot``."""
+    keyexpr.check(ns)
+    if not keyexpr.is_concrete(ns):
+        raise keyexpr.KeyExprError(f"namespace '{ns}' must not contain wildcards")
+    return ns
+
+
+def check_process(name: str) -> str:
+    """Return ``name`` if it can name a process in keys (one chunk: ``diagnostics/{name}``)."""
+    keyexpr.check(name)
+    if "/" in name or not keyexpr.is_concrete(name):
+        raise keyexpr.KeyExprError(f"process name '{name}' must be one key chunk without '/' or '*'")
+    return name
+
+
+def full_key(ns: str, rel: str) -> str:
+    """``{ns}/{rel}``: the key on the wire and the MCAP topic."""
+    check_namespace(ns)
+    keyexpr.check(rel)
+    return f"{ns}/{rel}"
+
+
+def relative_key(ns: str, full: str) -> str:
+    """Inverse of :func:`full_key`: strip ``{ns}/``; raise if ``full`` is outside ``ns``."""
+    prefix = f"{check_namespace(ns)}/"
+    if not full.startswith(prefix) or len(full) == len(prefix):
+        raise UnknownKey(f"key '{full}' is not under namespace '{ns}'")
+    return full[len(prefix):]
