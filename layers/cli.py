@@ -194,6 +194,10 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     e.set_defaults(func=cmd_evaluate)
+
+    from layers.runtime.commands import add_commands  # run, router, launch, demo, record, replay, info
+
+    add_commands(sub)
     return parser
 
 

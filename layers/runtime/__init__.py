@@ -1,0 +1,1 @@
+"""Processes: running one node, launching the whole system, recording and replaying it."""
