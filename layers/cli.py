@@ -33,15 +33,29 @@ class CliError(Exception):
 
 
 # models and policies ---------------------------------------------------------------------
+def scenario_dir(name: str) -> Path:
+    """A kb scenario by path (``kb/waiter``) or by name (``waiter``, looked up under ``kb/``)."""
+    p = Path(name)
+    if p.is_dir():
+        return p
+    shipped = Path(__file__).resolve().parents[1] / "kb" / name
+    if "/" not in name and shipped.is_dir():
+        return shipped
+    raise CliError(f"{name}: no such scenario directory (expected kb/NAME with the scenario's .toml files)")
+
+
 def load_model(path: str):
-    """A model from a Cassandra ``.POMDP`` file (or, later, a kb scenario directory)."""
+    """A model from a Cassandra ``.POMDP`` file or a kb scenario directory (compiled by its rules)."""
     from layers.pomdp import cassandra
 
     p = Path(path)
-    if not p.exists():
-        raise CliError(f"{path}: no such file")
     if p.is_dir():
-        raise CliError(f"{path}: is a directory; expected a .POMDP file")
+        from layers import kb
+
+        model, _ = kb.compile_model(kb.load(p))
+        return model
+    if not p.exists():
+        raise CliError(f"{path}: no such file or scenario directory")
     return cassandra.read(p)
 
 
@@ -147,6 +161,36 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
     return 0
 
 
+# kb --------------------------------------------------------------------------------------
+def cmd_kb_check(args: argparse.Namespace) -> int:
+    from layers import kb
+
+    root = scenario_dir(args.scenario)
+    t0 = time.perf_counter()
+    model, report = kb.compile_model(kb.load(root))
+    elapsed = time.perf_counter() - t0
+    if args.json:
+        print(json.dumps({"scenario": str(root), "states": list(model.states), "actions": list(model.actions),
+                          "observations": list(model.observations), **report.to_dict(), "time_s": round(elapsed, 6)}))
+    else:
+        print(f"{root}: loaded and compiled in {elapsed:.2f} s")
+        for line in report.lines():
+            print(line)
+    return 0
+
+
+def cmd_kb_export(args: argparse.Namespace) -> int:
+    from layers import kb
+    from layers.pomdp import cassandra
+
+    root = scenario_dir(args.scenario)
+    model, _ = kb.compile_model(kb.load(root))
+    cassandra.write(model, args.out)
+    print(f"{root}: {model.n_states} states, {model.n_actions} actions, {model.n_observations} observations "
+          f"written to {args.out} (Cassandra .POMDP)")
+    return 0
+
+
 # the parser ------------------------------------------------------------------------------
 def _positive_int(text: str) -> int:
     try:
@@ -173,7 +217,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Solve MODEL with a solver: " + "; ".join(
                            f"{k}: {d}" for k, (_, d) in solvers.SOLVERS.items()))
-    s.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file")
+    s.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file or a kb scenario directory")
     s.add_argument("--solver", required=True, metavar="NAME", help=f"one of: {', '.join(solvers.SOLVERS)}")
     s.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="stop after SEC seconds")
     s.add_argument("--precision", type=float, default=1e-6, metavar="EPS", help="convergence precision (default 1e-6)")
@@ -187,13 +231,30 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("evaluate", help="Monte-Carlo evaluation of a policy", epilog=EPILOG_EVALUATE,
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Simulate POLICY on MODEL and report the mean discounted return with its 95% interval.")
-    e.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file")
+    e.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file or a kb scenario directory")
     e.add_argument("policy", metavar="POLICY", help="a policy file: ours (.npz) or SARSOP's .policy XML")
     e.add_argument("--runs", type=_positive_int, default=1000, metavar="N", help="number of runs (default 1000)")
     e.add_argument("--horizon", type=_positive_int, default=100, metavar="H", help="steps per run (default 100)")
     e.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
     e.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     e.set_defaults(func=cmd_evaluate)
+
+    k = sub.add_parser("kb", help="check or export a knowledge-base scenario",
+                       description="Load a scenario of kb/, compile its rules into T, O and R, and report or export it.")
+    ksub = k.add_subparsers(dest="kb_command", required=True, metavar="ACTION")
+    kc = ksub.add_parser("check", help="load, compile and report sizes, non-zeros and the rules' effect",
+                         epilog="example:\n  layers kb check kb/waiter\n  layers kb check waiter --json",
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    kc.add_argument("scenario", metavar="SCENARIO", help="a scenario directory (kb/waiter) or name (waiter)")
+    kc.add_argument("--json", action="store_true", help="print one JSON object: states, actions, observations, ...")
+    kc.set_defaults(func=cmd_kb_check)
+    ke = ksub.add_parser("export", help="write the compiled model in Cassandra's .POMDP format",
+                         epilog="example:\n  layers kb export kb/waiter --format pomdp waiter.pomdp",
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    ke.add_argument("scenario", metavar="SCENARIO", help="a scenario directory (kb/waiter) or name (waiter)")
+    ke.add_argument("--format", choices=["pomdp"], default="pomdp", help="output format (Cassandra's .POMDP)")
+    ke.add_argument("out", metavar="OUT", help="the file to write")
+    ke.set_defaults(func=cmd_kb_export)
 
     from layers.runtime.commands import add_commands  # run, router, launch, demo, record, replay, info
 
@@ -217,6 +278,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"layers {args.command}: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # output piped into head and closed early
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -61,3 +61,26 @@ def test_errors_name_what_was_wrong(capsys, tmp_path):
 def test_console_script_help_shows_an_example():
     out = subprocess.run([sys.executable, "-m", "layers.cli", "solve", "--help"], capture_output=True, text=True)
     assert out.returncode == 0 and "example:" in out.stdout and "--solver" in out.stdout
+
+
+WAITER = str(REPO / "kb" / "waiter")
+
+
+def test_kb_check_json_and_export_read_back_equal(capsys, tmp_path):
+    import numpy as np
+
+    from layers import kb
+    from layers.pomdp import cassandra
+
+    r = run_json(capsys, "kb", "check", WAITER, "--json")
+    assert (len(r["states"]), len(r["actions"]), len(r["observations"])) == (28, 12, 120)
+    out = tmp_path / "waiter.pomdp"
+    assert main(["kb", "export", WAITER, "--format", "pomdp", str(out)]) == 0
+    capsys.readouterr()
+    compiled, _ = kb.compile_model(kb.load(Path(WAITER)))
+    back = cassandra.read(out)
+    assert back.states == compiled.states and back.actions == compiled.actions
+    for name in ("T", "Z", "R", "initial"):
+        np.testing.assert_array_equal(getattr(back, name), getattr(compiled, name))
+    assert main(["kb", "check", str(tmp_path / "nowhere")]) == 2
+    assert "no such scenario directory" in capsys.readouterr().err
