@@ -1,0 +1,146 @@
+"""The simulated skills: grasp and place with physics, failures with reasons, halting each skill."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from layers.control.skills import SkillGoal, SkillState
+from sim.forcetorque import held_mass
+from sim.layout import default_layout
+from sim.people import HumanBehaviour
+from sim.skills import skill_server
+from sim.world import World, WorldConfig
+
+STEADY = HumanBehaviour(arrival_rate_per_s=0.0, leave_rate_per_s=0.0, change_rate_per_s=0.0,
+                        p_leave_per_utterance=0.0, p_answer=1.0)
+
+
+def at(node, seed=1, **config):
+    return World(dataclasses.replace(default_layout(), start=node), WorldConfig(behaviour=STEADY, **config),
+                 seed=seed)
+
+
+def run(world, srv, skill, params=None, ticks=1500, on_tick=None):
+    srv.submit(SkillGoal(skill, f"{skill}-1", params or {}), world.now_ns)
+    for _ in range(ticks):
+        for s in srv.step(world.now_ns):
+            if s.state.terminal:
+                return s
+        m = world.tick()
+        if on_tick:
+            on_tick(m)
+    raise AssertionError(f"{skill} did not end in {ticks} ticks")
+
+
+def test_grasp_from_the_pregrasp_pose_succeeds_and_place_on_the_counter():
+    with at("counter") as w:
+        srv = skill_server(w)
+        s = run(w, srv, "GraspObject")
+        assert s.state is SkillState.SUCCEEDED, s.reason
+        cup = w.state.held
+        assert cup >= 0 and w.truth().holding == cup
+        assert w.held_cup() == cup          # both fingers touch it, nothing else does
+        assert w.cup_position(cup)[2] > 0.60 + 0.05 + 0.08        # lifted off the counter top
+        _, R = w.hand_pose()
+        masses = [held_mass(w.tick().wrench, R) for _ in range(20)]
+        assert abs(np.mean(masses) - w.config.cup_mass_kg) < 0.05
+        assert w.finger_width() > 0.03                             # the fingers hold something
+        s = run(w, srv, "PlaceObject", {"location": "counter"})
+        assert s.state is SkillState.SUCCEEDED, s.reason
+        assert w.state.held == -1 and w.layout.furniture_at(*w.cup_position(cup)[:2]) == "counter"
+        assert abs(np.mean([held_mass(w.tick().wrench, w.hand_pose()[1]) for _ in range(20)])) < 0.05
+
+
+def test_grasp_fails_when_the_cups_are_moved_away():
+    with at("counter") as w:
+        srv = skill_server(w)
+        for i, y in enumerate((3.8, 4.2)):
+            w.move_cup(i, (7.3, y - 0.2, 0.65))                    # onto table B, 3 m away
+        s = run(w, srv, "GraspObject")
+        assert s.state is SkillState.FAILED and s.reason.startswith("no cup within reach 0.65 m (nearest")
+        s = run(w, srv, "PlaceObject")
+        assert s.state is SkillState.FAILED and s.reason == "not holding a cup"
+
+
+def test_grasp_fails_when_the_cup_is_taken_during_the_approach():
+    with at("counter") as w:
+        srv = skill_server(w)
+        grasp = srv.skills["GraspObject"]
+
+        def take(_):
+            if grasp.phase() == "close" and w.cup_position(grasp.cup)[2] > 0.5:
+                w.move_cup(grasp.cup, (3.5, 5.7, 0.65))           # someone takes it at the last moment
+        s = run(w, srv, "GraspObject", on_tick=take)
+        assert s.state is SkillState.FAILED and s.reason.startswith("gripper closed empty (width 0.0")
+        assert w.state.held == -1
+
+
+def test_deliver_to_table_a_serves_the_person():
+    with at("counter") as w:
+        w.people.present, w.people.wants, w.people.where = True, True, "a"
+        srv = skill_server(w)
+        assert run(w, srv, "GraspObject").state is SkillState.SUCCEEDED
+        assert run(w, srv, "DriveToPos", {"target": "table_a"}).state is SkillState.SUCCEEDED
+        s = run(w, srv, "PlaceObject", {"location": "table_a"})
+        assert s.state is SkillState.SUCCEEDED, s.reason
+        assert s.values["delivered"] == 1.0
+        leave = [e for _ in range(40) for e in w.tick().events if e.kind == "leave"]
+        assert [e.value for e in leave] == ["served"]
+
+
+def test_speak_reaches_the_person_and_monitor_turns_the_camera_on():
+    with at("wait") as w:
+        w.people.present, w.people.wants = True, False
+        srv = skill_server(w)
+        assert run(w, srv, "SpeakText", {"text": "ask"}).state is SkillState.SUCCEEDED
+        said = [e.value for _ in range(40) for e in w.tick().events if e.kind == "utterance"]
+        assert "no" in said
+        assert not any(w.tick().activity for _ in range(20))          # camera off
+        seen = []
+        s = run(w, srv, "MonitorHumanActivity", {"duration_s": 2.0},
+                on_tick=lambda m: seen.append(len(m.activity)))
+        assert s.state is SkillState.SUCCEEDED and sum(seen) >= 3
+        assert not w.camera_on
+
+
+@pytest.mark.parametrize("skill, params, node", [
+    ("DriveToPos", {"target": "table_b"}, "wait"),
+    ("GraspObject", {}, "counter"),
+    ("SpeakText", {"text": "ask_where", "duration_s": 2.0}, "wait"),
+    ("MonitorHumanActivity", {"duration_s": 5.0}, "wait"),
+])
+def test_each_skill_can_be_halted(skill, params, node):
+    with at(node, seed=2) as w:
+        w.people.present = True
+        srv = skill_server(w)
+        srv.submit(SkillGoal(skill, "g", params), w.now_ns)
+        for _ in range(25):
+            assert all(s.state is not SkillState.FAILED for s in srv.step(w.now_ns))
+            w.tick()
+        (s,) = srv.cancel(skill, "g", w.now_ns)
+        assert s.state is SkillState.ABORTED and srv.active == {}
+        before = w.truth()
+        ticks = [w.tick() for _ in range(30)]
+        if skill == "DriveToPos":
+            assert w.state.drive == (0.0, 0.0)
+            assert np.hypot(*(np.array(ticks[-1].truth.pose[:2]) - np.array(ticks[10].truth.pose[:2]))) < 0.02
+        elif skill == "GraspObject":
+            assert w.arm_speed() < 0.05 and w.state.held == -1
+        elif skill == "SpeakText":                 # halted before the end: nothing was said
+            assert not [e for m in ticks for e in m.events if e.kind == "utterance" and e.value != "silence"]
+        else:
+            assert not w.camera_on and not any(m.activity for m in ticks)
+        assert before.person_present
+
+
+def test_place_halted_keeps_the_cup():
+    with at("counter") as w:
+        srv = skill_server(w)
+        assert run(w, srv, "GraspObject").state is SkillState.SUCCEEDED
+        srv.submit(SkillGoal("PlaceObject", "p", {}), w.now_ns)
+        for _ in range(5):
+            srv.step(w.now_ns)
+            w.tick()
+        (s,) = srv.cancel("PlaceObject", "p", w.now_ns)
+        assert s.state is SkillState.ABORTED and w.state.held >= 0
