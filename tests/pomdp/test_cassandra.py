@@ -28,14 +28,10 @@ observations: u v
 
 
 def same(m1: Pomdp, m2: Pomdp) -> bool:
-    """Identical names, discount and arrays (dense or sparse).
-
-    The initial belief is compared to 1e-15 only: Pomdp divides it by its sum on every
-    construction, which moves entries by an ulp when the sum is 1 +- 1 ulp.
-    """
+    """Identical names, discount and arrays (dense or sparse), the initial belief included."""
     return (
         m1.states == m2.states and m1.actions == m2.actions and m1.observations == m2.observations
-        and m1.discount == m2.discount and np.allclose(m1.initial, m2.initial, rtol=0, atol=1e-15)
+        and m1.discount == m2.discount and np.array_equal(m1.initial, m2.initial)
         and np.array_equal(m1.R, m2.R)
         and np.array_equal(dense_stack(m1, "T"), dense_stack(m2, "T"))
         and np.array_equal(dense_stack(m1, "O"), dense_stack(m2, "O"))
