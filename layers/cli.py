@@ -79,11 +79,12 @@ class _Progress:
         self.enabled = enabled
         self.last = time.monotonic()
 
-    def __call__(self, iteration: int, residual: float, elapsed_s: float) -> None:
+    def __call__(self, iteration: int, gap: float, elapsed_s: float, **extra: float) -> None:
         now = time.monotonic()
         if self.enabled and now - self.last >= 1.0:
             self.last = now
-            print(f"  {elapsed_s:7.1f} s  iteration {iteration:6d}  residual {residual:.3g}", file=sys.stderr)
+            more = "".join(f"  {k} {v:.6g}" if isinstance(v, float) else f"  {k} {v}" for k, v in extra.items())
+            print(f"  {elapsed_s:7.1f} s  iteration {iteration:6d}  gap {gap:.3g}{more}", file=sys.stderr)
 
 
 def cmd_solve(args: argparse.Namespace) -> int:
@@ -222,7 +223,8 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="stop after SEC seconds")
     s.add_argument("--precision", type=float, default=1e-6, metavar="EPS", help="convergence precision (default 1e-6)")
     s.add_argument("--horizon", type=_positive_int, default=None, metavar="H",
-                   help="solve for H steps (a finite horizon; required when the discount is 1)")
+                   help="a finite horizon of H steps: the H-step problem for 'exact'; for the "
+                        "value-iteration solvers, the step count of an undiscounted model (required there)")
     s.add_argument("--out", default=None, metavar="POLICY",
                    help="write the policy: ours (.npz) or SARSOP's XML when the name ends in .policy")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")

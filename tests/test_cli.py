@@ -84,3 +84,10 @@ def test_kb_check_json_and_export_read_back_equal(capsys, tmp_path):
         np.testing.assert_array_equal(getattr(back, name), getattr(compiled, name))
     assert main(["kb", "check", str(tmp_path / "nowhere")]) == 2
     assert "no such scenario directory" in capsys.readouterr().err
+
+
+def test_horizon_is_an_h_step_problem_for_exact_and_refused_for_discounted_bounds(capsys):
+    r = run_json(capsys, "solve", TIGER, "--solver", "exact", "--horizon", "1", "--json")
+    assert r["lower"] == pytest.approx(-1.0) and r["alpha_vectors"] == 3  # listen, open-left, open-right
+    assert main(["solve", TIGER, "--solver", "qmdp", "--horizon", "3"]) == 2
+    assert "computes infinite-horizon bounds" in capsys.readouterr().err

@@ -12,11 +12,13 @@ from typing import Callable
 
 import numpy as np
 
-from layers.pomdp import bounds, mdp
+from layers.pomdp import bounds, exact, mdp
 from layers.pomdp.model import ModelError, Pomdp, suggest
 from layers.pomdp.policy import AlphaPolicy
 
-Progress = Callable[[int, float, float], None]
+Progress = Callable[..., None]
+"""Called as progress(iteration, gap_or_residual, elapsed_s, **extra): extra may give lower,
+upper, vectors and beliefs."""
 
 
 @dataclass(frozen=True)
@@ -29,6 +31,7 @@ class Limits:
     progress: Progress | None = None
 
     def kwargs(self, with_progress: bool = True) -> dict:
+        """Keyword arguments of the value-iteration solvers (mdp, qmdp, fib, blind)."""
         out = {"precision": self.precision, "time_limit_s": self.time_limit_s, "max_iter": self.horizon}
         if with_progress:
             out["progress"] = self.progress
@@ -56,22 +59,41 @@ def _blind_lower(m: Pomdp, lim: Limits) -> AlphaPolicy:
     return bounds.blind_policy(m, **lim.kwargs(with_progress=False))
 
 
+def _infinite(m: Pomdp, lim: Limits, solver: str) -> None:
+    """The value-iteration solvers take a horizon only as the step count of an undiscounted model."""
+    if lim.horizon is not None and m.discount < 1.0:
+        raise ModelError(
+            f"--horizon: solver '{solver}' computes infinite-horizon bounds when the discount is below 1 "
+            f"(here {m.discount:g}); use --time-limit to stop it early, or --solver exact for an H-step value"
+        )
+
+
 def _qmdp(m: Pomdp, lim: Limits) -> Solved:
+    _infinite(m, lim, "qmdp")
     return _bounded(m, mdp.qmdp(m, **lim.kwargs()), _blind_lower(m, lim))
 
 
 def _mdp(m: Pomdp, lim: Limits) -> Solved:
+    _infinite(m, lim, "mdp")
     s = _bounded(m, mdp.qmdp(m, **lim.kwargs()), _blind_lower(m, lim))
     meta = {**s.policy.meta, "solver": "mdp", "execution": "most-likely-state"}
     return Solved(AlphaPolicy(s.policy.vectors, s.policy.actions, meta), s.lower, s.upper)
 
 
 def _fib(m: Pomdp, lim: Limits) -> Solved:
+    _infinite(m, lim, "fib")
     return _bounded(m, bounds.fast_informed_bound(m, **lim.kwargs()), _blind_lower(m, lim))
 
 
 def _blind(m: Pomdp, lim: Limits) -> Solved:
+    _infinite(m, lim, "blind")
     return _bounded(m, bounds.blind_policy(m, **lim.kwargs()))
+
+
+def _exact(m: Pomdp, lim: Limits) -> Solved:
+    s = exact.solve(m, time_limit_s=lim.time_limit_s, precision=lim.precision, horizon=lim.horizon,
+                    progress=lim.progress)
+    return Solved(s.policy, s.lower, s.upper)
 
 
 SOLVERS: dict[str, tuple[Callable[[Pomdp, Limits], Solved], str]] = {
@@ -79,6 +101,7 @@ SOLVERS: dict[str, tuple[Callable[[Pomdp, Limits], Solved], str]] = {
     "mdp": (_mdp, "MDP value iteration, executed on the most likely state"),
     "fib": (_fib, "fast informed bound (Hauskrecht 2000; an upper bound tighter than QMDP)"),
     "blind": (_blind, "blind policies: one action forever (a lower bound)"),
+    "exact": (_exact, "incremental pruning (Cassandra, Littman, Zhang 1997), exact; --horizon H for H steps"),
 }
 
 
