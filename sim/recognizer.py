@@ -141,6 +141,18 @@ def expected_calibration_error(probs: np.ndarray, hits: np.ndarray, n_bins: int 
 
 SPEECH_LABELS = ("silence", "want", "no", "a", "b", "yes")
 ACTIVITY_LABELS = ("point_a", "point_b", "wave", "idle", "leave")
+CAMERA_BEST_RANGE_M = 1.5
+"""Distance from the person at which the activity recogniser sees best."""
+
+
+def speech_features(distance_m: float, noise: float) -> np.ndarray:
+    """The speech recogniser's condition features: (distance to the person in m, noise level)."""
+    return np.array([distance_m, noise], dtype=float)
+
+
+def activity_features(distance_m: float, occlusion: float) -> np.ndarray:
+    """The activity recogniser's features: (|distance - CAMERA_BEST_RANGE_M|, occlusion level)."""
+    return np.array([abs(distance_m - CAMERA_BEST_RANGE_M), occlusion], dtype=float)
 
 
 def speech_recognizer(n_best: int | None = None) -> CalibratedRecognizer:

@@ -13,6 +13,8 @@ tick (20 Hz of simulated time) and returns the tick's :class:`Measurements`:
   (:mod:`sim.recognizer`) for each utterance and, every ``activity_period_s`` while the camera
   is on (during MonitorHumanActivity, or always with ``camera_always_on``), for the gesture;
   their conditions are the true robot-person distance and the ambient levels (:mod:`sim.ambient`);
+  with ``config.recognizers=False`` the lists are left to the recogniser processes
+  (:mod:`sim.recognizer_node`) and ``gesture_seen`` says when the camera looked;
 - the ground truth (never for the filter).
 
 Actuators for the skills (:mod:`sim.skills`): :meth:`World.drive` (wheel speeds from (v, w)),
@@ -36,7 +38,8 @@ from sim.forcetorque import wrench
 from sim.layout import Layout, default_layout
 from sim.localization import Ekf, LandmarkSensor, OdometryNoise, increment
 from sim.people import Event, HumanBehaviour, People
-from sim.recognizer import CalibratedRecognizer, activity_recognizer, speech_recognizer
+from sim.recognizer import (CalibratedRecognizer, activity_features, activity_recognizer, speech_features,
+                            speech_recognizer)
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +92,7 @@ class WorldConfig:
     landmarks: LandmarkSensor = LandmarkSensor()
     behaviour: HumanBehaviour = HumanBehaviour()
     initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
+    recognizers: bool = True          # False: speech/activity are recognised elsewhere (sim/recognizer_node.py)
 
 
 @dataclass(frozen=True)
@@ -120,6 +124,7 @@ class Measurements:
     activity: tuple[dict[str, float], ...]
     truth: Truth
     landmarks_seen: int = 0
+    gesture_seen: bool = False        # the camera looked at the person this tick
 
 
 @dataclass
@@ -291,18 +296,21 @@ class World:
         seen = self.config.landmarks.measure(true, lms, self.rng)
         self.ekf.correct_all(lms, seen)
         dist = self.person_distance(true)
-        speech = tuple(self.speech.recognize(e.value, (dist, self.ambient.noise), self.rng)
-                       for e in events if e.kind == "utterance")
+        recognize = self.config.recognizers
+        speech = tuple(self.speech.recognize(e.value, speech_features(dist, self.ambient.noise), self.rng)
+                       for e in events if e.kind == "utterance") if recognize else ()
         activity: tuple[dict[str, float], ...] = ()
-        if self.camera_on and self.now_s - self.state.last_activity_s >= self.config.activity_period_s - 1e-9:
+        looked = self.camera_on and self.now_s - self.state.last_activity_s >= self.config.activity_period_s - 1e-9
+        if looked:
             self.state.last_activity_s = self.now_s
-            activity = (self.activity.recognize(self.people.gesture, (abs(dist - 1.5), self.ambient.occlusion),
-                                                self.rng),)
-        return self._measure(events, speech, activity, len(seen), true)
+            if recognize:
+                activity = (self.activity.recognize(self.people.gesture,
+                                                    activity_features(dist, self.ambient.occlusion), self.rng),)
+        return self._measure(events, speech, activity, len(seen), true, looked)
 
-    def _measure(self, events, speech, activity, seen, pose=None) -> Measurements:
+    def _measure(self, events, speech, activity, seen, pose=None, looked=False) -> Measurements:
         return Measurements(self.now_ns, self.ekf.mean.copy(), self.ekf.cov.copy(), self.wrist_wrench(),
-                            tuple(events), tuple(speech), tuple(activity), self.truth(pose), seen)
+                            tuple(events), tuple(speech), tuple(activity), self.truth(pose), seen, looked)
 
     def _show_person(self) -> None:
         if self.people.present != self._person_shown:

@@ -236,6 +236,9 @@ class SkillGoal(Message, frozen=True):
     skill: str
     params: dict[str, Param] = {}
     timeout_ns: int = 0
+    cancel: bool = False
+    """True: cancel goal ``goal_id`` of ``skill`` if it is still running (it ends ``aborted``);
+    ``params`` may carry a ``reason`` (str) for the status, other parameters are ignored."""
 
     def check(self) -> None:
         self._check_name("goal_id", self.goal_id)
@@ -360,23 +363,49 @@ class TruthIntent(Message, frozen=True):
 
 
 class TruthUtterance(Message, frozen=True):
-    """What human ``human`` actually said; :data:`SILENCE` when nothing."""
+    """What human ``human`` actually said; :data:`SILENCE` when nothing.
+
+    The conditions it was said in, for the speech recogniser: ``distance_m`` from the robot
+    and the background ``noise`` level in [0, 1].
+    """
 
     human: str
     utterance: str
+    distance_m: float = 0.0
+    noise: float = 0.0
 
     def check(self) -> None:
         self._check_name("utterance", self.utterance)
+        _check_conditions(self, distance_m=self.distance_m, noise=self.noise)
 
 
 class TruthGesture(Message, frozen=True):
-    """The gesture or activity human ``human`` actually performs."""
+    """The gesture or activity human ``human`` actually performs.
+
+    ``seen``: the robot's camera looked at the person at this instant (the activity recogniser
+    reports it); the conditions: ``distance_m`` from the robot, ``occlusion`` level in [0, 1].
+    """
 
     human: str
     gesture: str
+    distance_m: float = 0.0
+    occlusion: float = 0.0
+    seen: bool = False
 
     def check(self) -> None:
         self._check_name("gesture", self.gesture)
+        _check_conditions(self, distance_m=self.distance_m, occlusion=self.occlusion)
+
+
+def _check_conditions(msg: Message, distance_m: float, **levels: float) -> None:
+    """A distance (finite, >= 0) and levels in [0, 1] of a truth event's conditions."""
+    msg._check_finite("distance_m", distance_m)
+    if distance_m < 0.0:
+        msg._fail("distance_m", "must be >= 0", f"got {distance_m!r}")
+    for name, value in levels.items():
+        msg._check_finite(name, value)
+        if not 0.0 <= value <= 1.0:
+            msg._fail(name, "must be in [0, 1]", f"got {value!r}")
 
 
 class TruthRobotPose(Message, frozen=True):
@@ -460,9 +489,41 @@ class Diagnostics(Message, frozen=True):
             self._fail("latency_max_ns", "must be >= 0", f"got {self.latency_max_ns}")
 
 
+ControlCommand = Literal["status", "pause", "resume", "split", "step"]
+
+
+class Control(Message, frozen=True):
+    """A command to a tool's control queryable (``{ns}/recorder/control``, ``{ns}/replay/control``).
+
+    ``status`` changes nothing; ``pause``/``resume`` stop and restart recording or playing;
+    ``split`` starts a new recording file; ``step`` plays the next ``count`` messages of a
+    paused replay.
+    """
+
+    command: ControlCommand
+    count: int = 1
+
+    def check(self) -> None:
+        if self.count < 1:
+            self._fail("count", "must be >= 1", f"got {self.count}")
+
+
+class ControlState(Message, frozen=True):
+    """The reply of a control queryable: the tool's state after the command, and its counters."""
+
+    process: str
+    state: str
+    detail: dict[str, Param] = {}
+
+    def check(self) -> None:
+        self._check_name("process", self.process)
+        self._check_name("state", self.state)
+        _check_params(self, "detail", self.detail)
+
+
 ALL_TYPES: tuple[type[Message], ...] = (
     Clock, Localization, Speech, Activity, ForceTorque, SkillGoal, SkillStatus, Features,
     Belief, DecideRequest, Decision, SequencerStatus, Executed, TruthIntent, TruthUtterance,
-    TruthGesture, TruthRobotPose, TruthCup, FaultEvent, Diagnostics,
+    TruthGesture, TruthRobotPose, TruthCup, FaultEvent, Diagnostics, Control, ControlState,
 )
 """Every message type, for registries, schemas and tests."""

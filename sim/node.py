@@ -1,0 +1,334 @@
+"""The ``sim`` process: the PyBullet world on the bus; it owns simulated time (DESIGN.md, "Time").
+
+:class:`SimNode` is a :class:`~layers.transport.node.Driver`. Each :meth:`SimNode.step` is one
+20 Hz control tick (50 ms of simulated time):
+
+1. the skill goals received since the last tick (``control/skill/*/goal``) are submitted to the
+   :class:`~layers.control.skills.SkillServer` of :mod:`sim.skills`, at the time ``t`` they
+   arrived in; a goal with ``cancel`` halts that goal; a goal's ``timeout_ns`` budget aborts it
+   once spent; then every active skill is stepped at ``t`` (skills act before the physics);
+2. :meth:`sim.world.World.tick` advances to ``t + 50 ms``;
+3. everything of the tick is published, the clock last, so that a consumer which acts on the
+   clock has the tick's data already: ground truth (``sim/truth/robot_pose`` every tick;
+   ``intent`` when it changes, ``absent`` while nobody is there; each ``utterance`` that ended,
+   with the distance and noise it was said in; ``gesture`` when it changes or the camera looks
+   at it (``seen``), with distance and occlusion; each ``cup`` when it moves by more than
+   :data:`CUP_MOVED_M` or changes hands), ``control/localization`` (EKF mean and full
+   covariance), ``control/force_torque``, ``control/skill/{name}/status`` for every status the
+   server produced (stamped ``t``), then ``clock`` (``t + 50 ms``). The person is ``person``
+   (one at a time), the cups ``cup0``, ``cup1`` ... (the layout's order).
+
+The recognisers are not run here: ``sim/truth/utterance`` and ``sim/truth/gesture`` carry what
+:mod:`sim.recognizer_node` needs to produce ``control/speech`` and ``control/activity``.
+
+:meth:`SimNode.run` paces the ticks: ``--rate R`` keeps simulated time at R x the wall clock
+(the only wall-clock use besides transport timeouts); ``--rate max`` runs as fast as it can but
+never outruns the filter: after each tick it waits for the ``filter/belief`` stamped with that
+tick's clock (at most ``belief_timeout_s`` wall seconds; a timeout is counted in
+:attr:`SimNode.belief_timeouts` and in the bus diagnostics as ``filter/belief: belief wait
+timeout``), unless no ``filter`` process is alive. ``--minutes M`` ends the run: :meth:`step`
+returns False once M simulated minutes have passed, and :meth:`run` returns.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import dataclasses
+import logging
+import math
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+
+from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as Status
+from layers.kb import Scenario, load
+from layers.transport import keyexpr, registry
+from layers.transport.bus import Bus, Handle
+from layers.transport.messages import (Belief, Clock, ForceTorque, Localization, SkillGoal, SkillStatus,
+                                       TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
+from layers.transport.node import Driver
+from sim.layout import Layout
+from sim.people import HumanBehaviour
+from sim.recognizer_node import make_activity_node, make_speech_node  # noqa: F401  (registry entries)
+from sim.scenario import behaviour_for, check_vocabulary, layout_for
+from sim.skills import skill_server
+from sim.world import Measurements, World, WorldConfig
+
+log = logging.getLogger(__name__)
+
+HUMAN = "person"
+"""Name of the (one) simulated person in truth messages."""
+
+CUP_MOVED_M = 0.005
+BELIEF_TIMEOUT_S = 2.0
+CONSUMER = "filter"
+"""The process whose belief ``--rate max`` waits for."""
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+class SimNode(Driver):
+    """The simulated robot, its room and its person, publishing on a bus (module docstring)."""
+
+    name = "sim"
+
+    def __init__(self, layout: Layout | None = None, behaviour: HumanBehaviour | None = None, seed: int = 0,
+                 rate: float | None = 1.0, minutes: float | None = None, gui: bool = False,
+                 belief_timeout_s: float = BELIEF_TIMEOUT_S, config: WorldConfig | None = None) -> None:
+        if rate is not None and not (rate > 0 and math.isfinite(rate)):
+            raise ValueError(f"sim: rate must be a positive number of simulated seconds per wall second "
+                             f"or None (as fast as possible), got {rate!r}")
+        if minutes is not None and not minutes > 0:
+            raise ValueError(f"sim: minutes must be > 0, got {minutes!r}")
+        base = config or WorldConfig()
+        kw = {"gui": gui or base.gui, "recognizers": False}
+        if behaviour is not None:
+            kw["behaviour"] = behaviour
+        self.config = dataclasses.replace(base, **kw)
+        self.layout, self.seed, self.rate = layout, seed, rate
+        self.end_ns = None if minutes is None else int(round(minutes * 60e9))
+        self.belief_timeout_s = belief_timeout_s
+        self.world: World | None = None
+        self.server: SkillServer | None = None
+        self.bus: Bus | None = None
+        self.belief_timeouts = 0
+        self.clock_ns = 0
+        self._goals: collections.deque[SkillGoal] = collections.deque()
+        self._deadlines: dict[tuple[str, str], int] = {}
+        self._handles: list[Handle] = []
+        self._cond = threading.Condition()
+        self._belief_ns = -1
+        self._alive: set[str] = set()
+        self._last: dict[str, object] = {}
+
+    # ---- life cycle ------------------------------------------------------------------------
+    def start(self, bus: Bus) -> None:
+        self.bus = bus
+        self.world = World(self.layout, self.config, self.seed)
+        self.server = skill_server(self.world)
+        self.clock_ns = self.world.now_ns
+        self._handles = [bus.subscribe("control/skill/*/goal", SkillGoal, self._goals.append),
+                         bus.subscribe("filter/belief", Belief, self._on_belief),
+                         bus.watch_alive(self._on_alive)]
+        log.info("sim: seed %d, rate %s, %s", self.seed, "max" if self.rate is None else f"{self.rate:g}x",
+                 "no end" if self.end_ns is None else f"{self.end_ns * 1e-9:g} s")
+
+    def close(self) -> None:
+        if self.world is None:
+            return
+        try:
+            if self.bus is not None and self.server is not None:
+                self._publish_statuses(self.server.halt_all(self.world.now_ns, "simulator shut down"))
+        except RuntimeError as e:          # the bus is closed already
+            log.debug("final statuses not published: %s", e)
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+        self.world.close()
+        self.world = None
+
+    @property
+    def done(self) -> bool:
+        return self.end_ns is not None and self.clock_ns >= self.end_ns
+
+    # ---- one tick --------------------------------------------------------------------------
+    def step(self) -> bool:
+        """One control tick (module docstring); False once the run's duration is up."""
+        if self.done:
+            return False
+        w, t = self.world, self.world.now_ns
+        statuses = self._take_goals(t)
+        for (skill, gid), deadline in list(self._deadlines.items()):
+            if t >= deadline:
+                del self._deadlines[(skill, gid)]
+                statuses += self.server.cancel(skill, gid, t, "timeout: goal budget spent")
+        statuses += self.server.step(t)
+        for s in statuses:
+            if s.state.terminal:
+                self._deadlines.pop((s.skill, s.goal_id), None)
+        m = w.tick()
+        self._publish_truth(m)
+        self._publish_measurements(m)
+        self._publish_statuses(statuses)
+        self.clock_ns = m.stamp_ns
+        self.bus.publish("clock", Clock(stamp_ns=m.stamp_ns, rate=0.0 if self.rate is None else self.rate))
+        return not self.done
+
+    def _take_goals(self, t: int) -> list[Status]:
+        out: list[Status] = []
+        while self._goals:
+            g = self._goals.popleft()
+            if g.cancel:
+                reason = g.params.get("reason", "cancelled")
+                out += self.server.cancel(g.skill, g.goal_id, t, reason if isinstance(reason, str) else "cancelled")
+                self._deadlines.pop((g.skill, g.goal_id), None)
+                continue
+            got = self.server.submit(Goal(g.skill, g.goal_id, dict(g.params)), t)
+            out += got
+            if g.timeout_ns > 0 and any(s.goal_id == g.goal_id and s.state.value == "accepted" for s in got):
+                self._deadlines[(g.skill, g.goal_id)] = t + g.timeout_ns
+        return out
+
+    def _publish_statuses(self, statuses: list[Status]) -> None:
+        for s in statuses:
+            try:
+                key = f"control/skill/{registry.check_process(s.skill)}/status"
+            except keyexpr.KeyExprError as e:
+                self.bus.diagnostics.count_rejected("control/skill/*/goal", "skill name is not a key chunk", str(e))
+                log.warning("goal %s: %s", s.goal_id, e)
+                continue
+            self.bus.publish(key, SkillStatus(stamp_ns=s.stamp_ns, goal_id=s.goal_id, skill=s.skill,
+                                              state=s.state.value, reason=s.reason))
+
+    def _publish_measurements(self, m: Measurements) -> None:
+        x, y, yaw = (float(v) for v in m.pose_mean)
+        cov = (m.pose_cov + m.pose_cov.T) / 2
+        self.bus.publish("control/localization", Localization(
+            stamp_ns=m.stamp_ns, x_m=x, y_m=y, yaw_rad=yaw,
+            covariance=tuple(tuple(float(v) for v in row) for row in cov)))
+        f, tq = m.wrench[:3], m.wrench[3:]
+        self.bus.publish("control/force_torque", ForceTorque(
+            stamp_ns=m.stamp_ns, force_n=tuple(float(v) for v in f), torque_nm=tuple(float(v) for v in tq)))
+
+    def _publish_truth(self, m: Measurements) -> None:
+        tr, now, pub = m.truth, m.stamp_ns, self.bus.publish
+        pub("sim/truth/robot_pose", TruthRobotPose(stamp_ns=now, x_m=tr.pose[0], y_m=tr.pose[1], yaw_rad=tr.pose[2]))
+        intent = tr.intent if tr.person_present else "absent"
+        if self._changed("intent", intent):
+            pub("sim/truth/intent", TruthIntent(stamp_ns=now, human=HUMAN, intent=intent))
+        dist = float(tr.person_distance_m)
+        for e in m.events:
+            if e.kind == "utterance":
+                pub("sim/truth/utterance", TruthUtterance(stamp_ns=now, human=HUMAN, utterance=e.value,
+                                                          distance_m=dist, noise=float(tr.noise)))
+        if self._changed("gesture", tr.gesture) or m.gesture_seen:
+            pub("sim/truth/gesture", TruthGesture(stamp_ns=now, human=HUMAN, gesture=tr.gesture, distance_m=dist,
+                                                  occlusion=float(tr.occlusion), seen=m.gesture_seen))
+        for i, p in enumerate(tr.cups):
+            held = "robot" if tr.holding == i else "nobody"
+            last = self._last.get(f"cup{i}")
+            if last is None or last[1] != held or np.linalg.norm(np.subtract(p, last[0])) > CUP_MOVED_M:
+                self._last[f"cup{i}"] = (p, held)
+                pub("sim/truth/cup", TruthCup(stamp_ns=now, cup=f"cup{i}", x_m=p[0], y_m=p[1], z_m=p[2], held_by=held))
+
+    def _changed(self, what: str, value: object) -> bool:
+        if self._last.get(what) == value:
+            return False
+        self._last[what] = value
+        return True
+
+    # ---- pacing ----------------------------------------------------------------------------
+    def _on_belief(self, b: Belief) -> None:
+        with self._cond:
+            self._belief_ns = max(self._belief_ns, b.stamp_ns)
+            self._cond.notify_all()
+
+    def _on_alive(self, process: str, alive: bool) -> None:
+        with self._cond:
+            (self._alive.add if alive else self._alive.discard)(process)
+            self._cond.notify_all()
+
+    def wait_for_belief(self, stamp_ns: int, stop: threading.Event | None = None) -> bool:
+        """Wait (wall clock) until a belief stamped >= ``stamp_ns`` has arrived.
+
+        True at once if no ``filter`` is alive; False after :attr:`belief_timeout_s` (counted),
+        or when ``stop`` is set.
+        """
+        deadline = time.monotonic() + self.belief_timeout_s
+        with self._cond:
+            while self._belief_ns < stamp_ns and CONSUMER in self._alive:
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    self.belief_timeouts += 1
+                    self.bus.diagnostics.count_rejected(
+                        "filter/belief", "belief wait timeout",
+                        f"no belief stamped {stamp_ns} within {self.belief_timeout_s:g} s; proceeding")
+                    log.warning("no belief for t = %.2f s within %.1f s: proceeding", stamp_ns * 1e-9,
+                                self.belief_timeout_s)
+                    return False
+                if stop is not None and stop.is_set():
+                    return False
+                self._cond.wait(min(left, 0.05))
+        return True
+
+    def run(self, bus: Bus, stop: threading.Event) -> None:
+        """Start, tick at ``rate`` (or as fast as the filter follows) until done or stopped, close."""
+        self.start(bus)
+        dt_s = 1.0 / self.config.tick_hz
+        try:
+            t0, k = time.monotonic(), 0
+            while not stop.is_set():
+                more = self.step()
+                k += 1
+                if not more:
+                    log.info("sim: %.1f s of simulated time done", self.clock_ns * 1e-9)
+                    break
+                if self.rate is None:
+                    self.wait_for_belief(self.clock_ns, stop)
+                    continue
+                delay = t0 + k * dt_s / self.rate - time.monotonic()
+                if delay > 0:
+                    stop.wait(delay)
+                elif delay < -1.0:            # more than a second behind: do not race to catch up
+                    log.warning("sim: %.1f s behind rate %gx; resetting the schedule", -delay, self.rate)
+                    t0, k = time.monotonic(), 0
+        finally:
+            self.close()
+
+
+# ---- process -------------------------------------------------------------------------------
+
+def parse_rate(text: str) -> float | None:
+    """``--rate``: a positive factor of real time (``1``, ``20``) or ``max`` (None)."""
+    if text == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is not a number or 'max'") from None
+    if not (rate > 0 and math.isfinite(rate)):
+        raise argparse.ArgumentTypeError(f"rate must be > 0 (or 'max'), got {text}")
+    return rate
+
+
+def add_flag(parser: argparse.ArgumentParser, flag: str, **kw) -> None:
+    """Add ``flag`` unless the parser has it already (``layers run`` may define ``--scenario``)."""
+    if flag not in parser._option_string_actions:
+        parser.add_argument(flag, **kw)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``layers run sim`` (example: ``layers run sim --scenario waiter --rate max --minutes 5``)."""
+    add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
+             help="kb scenario (name or directory) the world is built from (default %(default)s)")
+    add_flag(parser, "--rate", type=parse_rate, default=1.0, metavar="R|max",
+             help="simulated seconds per wall second, or 'max': as fast as the filter follows (default 1)")
+    add_flag(parser, "--seed", type=int, default=0, help="seed of the world's random numbers (default %(default)s)")
+    add_flag(parser, "--minutes", type=float, default=None, metavar="M",
+             help="stop after M minutes of simulated time (default: run until stopped)")
+    add_flag(parser, "--gui", action="store_true", help="open PyBullet's window")
+    add_flag(parser, "--belief-timeout", type=float, default=BELIEF_TIMEOUT_S, metavar="S",
+             help="at --rate max, wall seconds to wait for the filter's belief (default %(default)s)")
+    add_flag(parser, "--n-best", type=int, default=None, metavar="K",
+             help="(speech, activity) keep the K most likely labels (default: all)")
+
+
+def load_scenario(name: str) -> Scenario:
+    """A kb scenario by directory (``kb/waiter``) or by name (``waiter``, under the repository's ``kb/``)."""
+    p = Path(name)
+    if not p.is_dir() and "/" not in name and (REPO / "kb" / name).is_dir():
+        p = REPO / "kb" / name
+    return load(p)
+
+
+def make_node(args: argparse.Namespace) -> SimNode:
+    """``layers run sim``: the world of ``--scenario``, checked against the recognisers' vocabulary."""
+    scenario = load_scenario(getattr(args, "scenario", None) or "waiter")
+    check_vocabulary(scenario)
+    return SimNode(layout_for(scenario), behaviour_for(scenario), seed=getattr(args, "seed", 0) or 0,
+                   rate=getattr(args, "rate", 1.0), minutes=getattr(args, "minutes", None),
+                   gui=bool(getattr(args, "gui", False)),
+                   belief_timeout_s=getattr(args, "belief_timeout", BELIEF_TIMEOUT_S))

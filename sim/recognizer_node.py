@@ -1,0 +1,185 @@
+"""The ``speech`` and ``activity`` processes: ground truth in, calibrated distributions out.
+
+The simulator publishes what the person really does, with the conditions it happens in
+(``sim/truth/utterance``: the words and the robot-person distance and noise level;
+``sim/truth/gesture``: the gesture, distance and occlusion, ``seen`` when the camera looked).
+These nodes play the recognisers: each turns the truth into the n-best distribution of the
+calibrated model of :mod:`sim.recognizer` (the one piece of recogniser code; the features are
+:func:`sim.recognizer.speech_features` / :func:`~sim.recognizer.activity_features`), with its
+own generator seeded from ``--seed``, so a run on ``MemoryBus`` is the same for the same seed.
+
+- :class:`SpeechNode` publishes ``control/speech`` on every ``clock`` tick (20 Hz, DESIGN.md):
+  for each utterance that ended since the last tick (truth stamped at or before the tick), the
+  recogniser's n-best list; on a tick without one, the report of a recogniser that heard
+  nothing: its posterior given the top hypothesis ``silence`` with an accuracy drawn for the
+  latest conditions (``P(silence)`` high, lower in noise and at a distance). The simulated
+  person's idle ``silence`` utterances (every few seconds) go through the full recogniser
+  and may be heard as words, as on a real robot.
+- :class:`ActivityNode` publishes ``control/activity`` for every gesture the camera saw
+  (``seen``: every ``activity_period_s`` while MonitorHumanActivity runs), stamped with it.
+
+A truth label the recogniser does not know is counted in diagnostics (reason ``unknown
+label``) and skipped; a kb whose vocabulary differs from the recognisers' is refused earlier,
+when the node is built (:func:`sim.scenario.check_vocabulary`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+
+import numpy as np
+
+from layers.transport.bus import Bus, Handle
+from layers.transport.messages import SILENCE, Activity, Clock, Speech, TruthGesture, TruthUtterance
+from layers.transport.node import Node
+from sim.recognizer import (CalibratedRecognizer, RecognizerError, activity_features, activity_recognizer,
+                            speech_features, speech_recognizer)
+
+log = logging.getLogger(__name__)
+
+SPEECH_STREAM = 1
+ACTIVITY_STREAM = 2
+"""Second word of each recogniser's seed, so speech and activity draw independent numbers."""
+
+DEFAULT_DISTANCE_M = 1.3
+DEFAULT_NOISE = 0.3
+"""Conditions assumed for the 'heard nothing' report before the first truth utterance."""
+
+
+def rng_for(seed: int, stream: int) -> np.random.Generator:
+    """The generator of recogniser ``stream`` for run seed ``seed``."""
+    return np.random.default_rng((int(seed), stream))
+
+
+class _Recognizing(Node):
+    def __init__(self, recognizer: CalibratedRecognizer, seed: int, stream: int) -> None:
+        self.recognizer = recognizer
+        self.rng = rng_for(seed, stream)
+        self.bus: Bus | None = None
+        self._handles: list[Handle] = []
+        self.published = 0
+
+    def close(self) -> None:
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+
+    def _recognize(self, key: str, label: str, features: np.ndarray) -> dict[str, float] | None:
+        try:
+            return self.recognizer.recognize(label, features, self.rng)
+        except RecognizerError as e:
+            self.bus.diagnostics.count_rejected(key, "unknown label", str(e))
+            log.warning("%s: %s", key, e)
+            return None
+
+
+class SpeechNode(_Recognizing):
+    """Truth utterances and the clock in, one ``Speech`` n-best list per tick out."""
+
+    name = "speech"
+
+    def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None) -> None:
+        rec = recognizer or speech_recognizer()
+        if SILENCE not in rec.labels:
+            raise RecognizerError(f"speech node: the recogniser's labels {list(rec.labels)} lack '{SILENCE}'")
+        super().__init__(rec, seed, SPEECH_STREAM)
+        self._silence = rec.index(SILENCE)
+        self._pending: list[TruthUtterance] = []
+        self._conditions = (DEFAULT_DISTANCE_M, DEFAULT_NOISE)
+        self._last_tick_ns = -1
+
+    def start(self, bus: Bus) -> None:
+        self.bus = bus
+        self._handles = [bus.subscribe("sim/truth/utterance", TruthUtterance, self._on_utterance),
+                         bus.subscribe("clock", Clock, self._on_clock)]
+
+    def _on_utterance(self, u: TruthUtterance) -> None:
+        self._pending.append(u)
+
+    def _on_clock(self, clock: Clock) -> None:
+        now = clock.stamp_ns
+        if now <= self._last_tick_ns:          # a latched clock seen again, or time went back
+            return
+        self._last_tick_ns = now
+        due = [u for u in self._pending if u.stamp_ns <= now]
+        self._pending = [u for u in self._pending if u.stamp_ns > now]
+        reports = []
+        for u in due:
+            self._conditions = (u.distance_m, u.noise)
+            heard = self._recognize("sim/truth/utterance", u.utterance, speech_features(*self._conditions))
+            if heard is not None:
+                reports.append(heard)
+        if not reports:
+            reports.append(self.heard_nothing())
+        for nbest in reports:
+            self.bus.publish("control/speech", speech_message(now, nbest))
+            self.published += 1
+
+    def heard_nothing(self) -> dict[str, float]:
+        """``P(t | h = silence, q)``, ``q`` drawn for the latest conditions (module docstring)."""
+        rec = self.recognizer
+        q = rec.accuracy.draw(speech_features(*self._conditions)[None, :], self.rng)
+        return rec.nbest(rec.posterior(np.array([self._silence]), q)[0])
+
+
+class ActivityNode(_Recognizing):
+    """Truth gestures in, an ``Activity`` distribution out for each one the camera saw."""
+
+    name = "activity"
+
+    def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None) -> None:
+        super().__init__(recognizer or activity_recognizer(), seed, ACTIVITY_STREAM)
+
+    def start(self, bus: Bus) -> None:
+        self.bus = bus
+        self._handles = [bus.subscribe("sim/truth/gesture", TruthGesture, self._on_gesture)]
+
+    def _on_gesture(self, g: TruthGesture) -> None:
+        if not g.seen:
+            return
+        seen = self._recognize("sim/truth/gesture", g.gesture, activity_features(g.distance_m, g.occlusion))
+        if seen is not None:
+            self.bus.publish("control/activity", Activity(stamp_ns=g.stamp_ns, activities=tuple(seen),
+                                                          probs=tuple(seen.values())))
+            self.published += 1
+
+
+def speech_message(stamp_ns: int, nbest: dict[str, float]) -> Speech:
+    """A ``Speech`` from an n-best dict; ``silence`` is added with probability 0 if it was cut."""
+    if SILENCE not in nbest:
+        nbest = {**nbest, SILENCE: 0.0}
+    return Speech(stamp_ns=stamp_ns, utterances=tuple(nbest), probs=tuple(nbest.values()))
+
+
+# ---- processes ------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``layers run speech`` / ``layers run activity``."""
+    from sim.node import add_flag
+
+    add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
+             help="kb scenario (name or directory) whose vocabulary must match the recogniser's (default %(default)s)")
+    add_flag(parser, "--seed", type=int, default=0, help="seed of the recogniser's random numbers (default %(default)s)")
+    add_flag(parser, "--n-best", type=int, default=None, metavar="K",
+             help="keep the K most likely labels (default: all, the exact posterior)")
+
+
+def _check(args: argparse.Namespace) -> None:
+    from sim.node import load_scenario
+    from sim.scenario import check_vocabulary
+
+    if getattr(args, "scenario", None):
+        check_vocabulary(load_scenario(args.scenario))
+
+
+def make_speech_node(args: argparse.Namespace) -> SpeechNode:
+    """``layers run speech``: example ``layers run speech --scenario waiter --seed 3``."""
+    _check(args)
+    return SpeechNode(getattr(args, "seed", 0) or 0, speech_recognizer(getattr(args, "n_best", None)))
+
+
+def make_activity_node(args: argparse.Namespace) -> ActivityNode:
+    """``layers run activity``: example ``layers run activity --scenario waiter --seed 3``."""
+    _check(args)
+    return ActivityNode(getattr(args, "seed", 0) or 0, activity_recognizer(getattr(args, "n_best", None)))

@@ -1,0 +1,102 @@
+"""The simulated world of a kb scenario: its map and its people, from the knowledge base.
+
+The simulator and the model must describe the same cafeteria, so the world is built from the
+scenario the filter and the reasoner load (pure: a :class:`layers.kb.Scenario` in, plain data
+out; no file is read here):
+
+- :func:`layout_for`: the base layout (:func:`sim.layout.default_layout`: room, furniture,
+  cups, landmarks) with the kb's navigation graph (``navigation.toml``) as the robot's graph, so
+  ``DriveToPos`` drives to exactly the kb's nodes along the kb's edges;
+- :func:`behaviour_for`: :class:`sim.people.HumanBehaviour` with every field that the kb's
+  ``[params]`` defines (same names: ``arrival_rate_per_s``, ``p_wants_cup`` ...), so the
+  simulated person follows the probabilities the model was compiled from; the fields the kb
+  does not give keep the simulator's defaults;
+- :func:`check_vocabulary`: the kb's observation sources ``speech`` and ``activity`` use
+  exactly the labels of the simulated recognisers (:mod:`sim.recognizer`), or a
+  :class:`~layers.kb.KbError` names the file, the source and the difference.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+from layers.kb import KbError, Scenario
+from layers.kb.errors import suggest
+from sim.layout import Layout, LayoutError, default_layout
+from sim.people import HumanBehaviour, PeopleError
+from sim.recognizer import ACTIVITY_LABELS, SPEECH_LABELS
+
+log = logging.getLogger(__name__)
+
+RECOGNIZER_LABELS: dict[str, tuple[str, ...]] = {"speech": SPEECH_LABELS, "activity": ACTIVITY_LABELS}
+"""kb observation source -> the labels of the simulated recogniser that produces it."""
+
+BEHAVIOUR_FIELDS = tuple(f.name for f in dataclasses.fields(HumanBehaviour))
+
+
+def layout_for(scenario: Scenario, base: Layout | None = None) -> Layout:
+    """``base`` (default: :func:`default_layout`) with the scenario's navigation graph.
+
+    Node positions and edges come from the kb; each node keeps the base layout's heading if it
+    has one (else it faces the furniture it serves, see :meth:`Layout.with_graph`). A scenario
+    without a navigation graph gets ``base`` unchanged.
+    """
+    base = base or default_layout()
+    nav = scenario.navigation
+    if nav is None:
+        log.info("scenario '%s' has no navigation graph: the simulator keeps its own", scenario.name)
+        return base
+    nodes = {n.name: (n.x_m, n.y_m) for n in nav.nodes}
+    edges = tuple((e.a, e.b) for e in nav.edges)
+    try:
+        return base.with_graph(nodes, edges)
+    except LayoutError as e:
+        raise nav.where.error(f"the navigation graph does not fit the simulated room: {e}") from None
+
+
+def behaviour_for(scenario: Scenario, base: HumanBehaviour | None = None) -> HumanBehaviour:
+    """``base`` (default: ``HumanBehaviour()``) with every field the kb's ``[params]`` defines."""
+    base = base or HumanBehaviour()
+    given = {k: float(v) for k, v in scenario.params.items() if k in BEHAVIOUR_FIELDS}
+    kept = [k for k in BEHAVIOUR_FIELDS if k not in given]
+    if kept:
+        log.info("scenario '%s': human behaviour %s from the simulator's defaults", scenario.name, kept)
+    for name, value in given.items():          # one at a time, so the error names the key
+        try:
+            dataclasses.replace(base, **{name: value})
+        except PeopleError as e:
+            raise KbError(_file(scenario, "params"), ("params", name),
+                          f"not a valid human behaviour parameter ({e})") from None
+    return dataclasses.replace(base, **given)
+
+
+def check_vocabulary(scenario: Scenario) -> None:
+    """Raise :class:`KbError` unless sources ``speech`` and ``activity`` have the recognisers' labels.
+
+    Order does not matter (the recognisers publish label -> probability); every label must be
+    there and nothing else.
+    """
+    names = [s.name for s in scenario.sources]
+    for source, labels in RECOGNIZER_LABELS.items():
+        if source not in names:
+            raise KbError(_file(scenario, "sources"), "sources",
+                          f"no observation source '{source}'{suggest(source, names)} (sources: {names}); the "
+                          f"simulated {source} recogniser publishes labels {list(labels)}")
+        src = scenario.source(source)
+        missing = [c for c in labels if c not in src.categories]
+        extra = [c for c in src.categories if c not in labels]
+        if missing or extra:
+            parts = []
+            if extra:
+                hints = "".join(suggest(c, missing) for c in extra[:1])
+                parts.append(f"unknown to the recogniser: {extra}{hints}")
+            if missing:
+                parts.append(f"missing: {missing}")
+            raise src.where.error(f"categories {list(src.categories)} differ from the simulated {source} "
+                                  f"recogniser's labels {list(labels)} ({'; '.join(parts)})", "categories")
+
+
+def _file(scenario: Scenario, section: str):
+    path = scenario.files.get(section) if scenario.files else None
+    return path if path is not None else scenario.root
