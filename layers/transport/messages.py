@@ -264,13 +264,20 @@ class SkillStatus(Message, frozen=True):
 
 
 class Features(Message, frozen=True):
-    """Each feature's filtered distribution: ``features[feature][category] = P(category)``."""
+    """Each feature's filtered distribution: ``features[feature][category] = P(category)``.
+
+    ``stale`` names the features whose sensor has been silent longer than the filter's bound
+    (they keep predicting, so their uncertainty grows)."""
 
     features: dict[str, dict[str, float]]
+    stale: tuple[str, ...] = ()
 
     def check(self) -> None:
         if not self.features:
             self._fail("features", "must not be empty")
+        for name in self.stale:
+            if name not in self.features:
+                self._fail("stale", f"names '{name}', which is not one of the features")
         for feature, dist in self.features.items():
             field = f"features['{feature}']"
             if not feature:

@@ -157,7 +157,9 @@ p = 0.25
 @given(p_stuck=st.floats(0.0, 1.0), p_goal=st.floats(0.01, 1.0), k=st.floats(0.0, 2.0), power=st.floats(0.5, 3.0))
 def test_goto_rows_are_distributions_peaked_at_the_goal(tmp_path_factory, write_kb, p_stuck, p_goal, k, power):
     head, rules = scenario(ONE_EACH, phi_k=k, phi_power=power)
-    rules = rules.replace("p = 0.1", f"p = {p_stuck!r}").replace("p = 0.8", f"p = {p_goal!r}")
+    # whole lines, so that the first value written cannot be mistaken for the second's pattern
+    rules = rules.replace("p = 0.1\n", f"p = {p_stuck!r}\n").replace("p = 0.8\n", f"p = {p_goal!r}\n")
+    assert f"p = {p_stuck!r}\n" in rules and f"p = {p_goal!r}\n" in rules
     root = write_kb(tmp_path_factory.mktemp("nav"), {"scenario.toml": head, "navigation.toml": GRAPH, "model.toml": rules})
     m, _ = compile_model(load(root))
     for a in ("go_g", "go_z"):

@@ -1,0 +1,282 @@
+"""The feature filters of a scenario, built once from the knowledge base (seed 001, IV.B).
+
+:func:`build` turns a loaded :class:`~layers.kb.Scenario` into a frozen :class:`FeatureFilters`:
+
+- the region map of the location feature (eqs. 3-4) from ``[regions]``; ``outside =
+  "renormalise"`` divides the in-region mass by its sum, ``outside = "elsewhere"`` gives the
+  mass outside every cell to the kb's ``elsewhere`` category;
+- one action-driven HMM (eq. 5) per ``[hmm.NAME]`` table, with ``T[u, s, s']`` as the kb gives
+  it and ``O[m, s]`` the kb's ``O[s, m]`` transposed (the layout of :mod:`layers.filter.hmm`);
+  the first utterance of the table is the idle one;
+- the holding filter (:mod:`layers.filter.holding`) for the holding feature, whose categories
+  are named by ``holding_categories`` (held, empty); ``attempt_success`` is the kb's
+  ``p_grasp`` parameter when there is one;
+- the fusion (eq. 2) from the kb states' category membership.
+
+It also maps each measurement stream to what it feeds: ``localization`` to the region map,
+``speech`` and ``activity`` (the recognisers, by ``streams``) to the HMM whose observation
+source they are, with the index of each recogniser label among the HMM's observations ``M``;
+``force_torque`` to the holding filter. When the recogniser's vocabulary is given and differs
+from the kb's source categories, :class:`FeatureError` names the kb file and the labels.
+
+Pure: a function of the Scenario (and the optional recogniser vocabularies), no I/O.
+"""
+
+from __future__ import annotations
+
+import logging
+from dataclasses import dataclass
+from types import MappingProxyType
+from typing import Mapping, Sequence
+
+import numpy as np
+
+from layers.filter.fusion import Fusion
+from layers.filter.hmm import Hmm
+from layers.filter.holding import HoldingModel
+from layers.filter.region import RegionMap
+from layers.kb.errors import KbError, suggest
+from layers.kb.scenario import Scenario
+
+log = logging.getLogger(__name__)
+
+#: measurement stream -> kb observation source it delivers (the recognisers)
+STREAMS: Mapping[str, str] = MappingProxyType({"speech": "speech", "activity": "activity"})
+#: kb program -> holding-filter skill (a successful ``pick`` is a grasp)
+SKILL_OF_PROGRAM: Mapping[str, str] = MappingProxyType({"pick": "grasp", "grasp": "grasp", "place": "place"})
+LOCALIZATION = "localization"
+FORCE_TORQUE = "force_torque"
+
+
+class FeatureError(KbError):
+    """The kb cannot drive the feature filters, or disagrees with a recogniser's vocabulary."""
+
+
+@dataclass(frozen=True, eq=False)
+class HmmFeature:
+    """An HMM feature filter and how its inputs reach it.
+
+    ``label_index[label]`` is the index in ``hmm.human_acts`` of a recogniser label;
+    ``act_of[action]`` the index in ``hmm.robot_acts`` of what a POMDP action says or does
+    (actions the kb does not list: the idle act); ``step_ns`` the time of one transition.
+    """
+
+    feature: str
+    stream: str
+    source: str
+    hmm: Hmm
+    label_index: Mapping[str, int]
+    act_of: Mapping[str, int]
+    step_ns: int
+
+
+@dataclass(frozen=True, eq=False)
+class LocationFeature:
+    """The region map and, for each entry of ``regions.names``, its category in the feature."""
+
+    feature: str
+    regions: RegionMap
+    category_index: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class HoldingFeature:
+    """The holding filter: ``order[j]`` is the feature category index of the model's ``j``-th
+    category (held, empty); ``skill_of[action]`` is ``grasp`` or ``place`` for the actions
+    whose program attempts one."""
+
+    feature: str
+    model: HoldingModel
+    order: np.ndarray
+    skill_of: Mapping[str, str]
+
+
+@dataclass(frozen=True, eq=False)
+class SourceSpec:
+    """A classic-POMDP observation source, the stream that measures it and its categories.
+
+    ``background`` is the category taken only when nothing else was the most likely label
+    during an action (speech: silence), or None.
+    """
+
+    name: str
+    stream: str
+    categories: tuple[str, ...]
+    background: str | None
+
+
+@dataclass(frozen=True, eq=False)
+class FeatureFilters:
+    """Everything the filter node needs from the kb, in ``features`` (kb) order."""
+
+    scenario: str
+    features: tuple[str, ...]
+    categories: tuple[tuple[str, ...], ...]
+    fusion: Fusion
+    location: LocationFeature
+    hmms: tuple[HmmFeature, ...]
+    holding: HoldingFeature
+    initial: tuple[np.ndarray, ...]
+    sources: tuple[SourceSpec, ...]
+    actions: tuple[str, ...]
+
+    def index(self, feature: str) -> int:
+        """Position of ``feature`` in ``features``, with a suggestion."""
+        if feature not in self.features:
+            raise KeyError(f"no feature '{feature}'{suggest(feature, self.features)}")
+        return self.features.index(feature)
+
+    def hmm_for(self, stream: str) -> HmmFeature:
+        """The HMM feature fed by measurement stream ``stream``."""
+        for h in self.hmms:
+            if h.stream == stream:
+                return h
+        raise KeyError(f"no HMM is fed by stream '{stream}'{suggest(stream, [h.stream for h in self.hmms])}")
+
+    @property
+    def feature_of_stream(self) -> Mapping[str, str]:
+        """``{stream: feature}`` for every measurement stream."""
+        out = {LOCALIZATION: self.location.feature, FORCE_TORQUE: self.holding.feature}
+        out.update({h.stream: h.feature for h in self.hmms})
+        return MappingProxyType(out)
+
+
+def initial_marginal(sc: Scenario, feature: str) -> np.ndarray:
+    """The kb initial belief as a distribution over ``feature``'s categories.
+
+    A state that merges several categories of the feature spreads its mass equally over them:
+    p(c) = Σ_k b0(k) [c ∈ s_k] / |{c' ∈ s_k}|.
+    """
+    M = sc.membership(feature)
+    p = sc.initial_belief() @ (M / M.sum(axis=1, keepdims=True))
+    return p / p.sum()
+
+
+def _location(sc: Scenario) -> LocationFeature:
+    r = sc.regions
+    if r is None:
+        raise FeatureError(sc.root, None, "no [regions] table: the location feature's region map is missing")
+    cats = sc.feature(r.feature).categories
+    with_cells = tuple(c for c in cats if any(cell.category == c for cell in r.cells))
+    cells = {c: [(x.x_min_m, x.x_max_m, x.y_min_m, x.y_max_m) for x in r.cells if x.category == c] for c in with_cells}
+    outside = r.outside == "elsewhere"
+    regions = RegionMap.from_regions(cells, elsewhere=outside)
+    index = [cats.index(c) for c in with_cells] + ([cats.index(r.elsewhere)] if outside else [])
+    if sorted(index) != list(range(len(cats))):
+        missing = [c for i, c in enumerate(cats) if i not in index]
+        raise r.where.error(f"categories {missing} of feature '{r.feature}' are neither a region nor 'elsewhere'")
+    return LocationFeature(r.feature, regions, np.array(index, dtype=np.intp))
+
+
+def _hmm(sc: Scenario, name: str, streams: Mapping[str, str], vocabulary: Mapping[str, Sequence[str]]) -> HmmFeature:
+    k = sc.hmms[name]
+    stream = next((s for s, src in streams.items() if src == k.source), None)
+    if stream is None:
+        raise k.where.error(f"source '{k.source}' is delivered by no measurement stream "
+                            f"(streams: {dict(streams)})", "source")
+    if stream in vocabulary:
+        labels = tuple(vocabulary[stream])
+        missing = [m for m in k.observations if m not in labels]
+        extra = [m for m in labels if m not in k.observations]
+        if missing or extra:
+            src = sc.source(k.source)
+            raise FeatureError(src.where.path, src.where.key,
+                               f"the {stream} recogniser's labels {list(labels)} differ from the kb's categories "
+                               f"{list(k.observations)}: not recognised {missing}, unknown to the kb {extra}")
+    hmm = Hmm(name=name, states=k.states, robot_acts=k.utterances, human_acts=k.observations,
+              T=k.T, O=np.asarray(k.O).T, initial=k.initial, idle=k.utterances[0])
+    step_ns = int(round(k.step_s * 1e9))
+    if step_ns <= 0:
+        raise k.where.error(f"step_s = {k.step_s!r}: expected a positive duration", "step_s")
+    act_of = {a: k.utterance(a) for a in sc.action_names}
+    return HmmFeature(k.feature, stream, k.source, hmm, MappingProxyType({m: i for i, m in enumerate(k.observations)}),
+                      MappingProxyType(act_of), step_ns)
+
+
+def _holding(sc: Scenario, used: set[str], categories: tuple[str, str]) -> HoldingFeature:
+    left = [f for f in sc.feature_names if f not in used]
+    if len(left) != 1:
+        raise FeatureError(sc.files.get("features", sc.root), ("features",),
+                           f"features {left} are measured by no region map or HMM; expected exactly one "
+                           "(the holding feature, measured by the force-torque sensor)")
+    f = sc.feature(left[0])
+    for c in categories:
+        if c not in f.categories:
+            raise FeatureError(sc.files.get("features", sc.root), ("features", f.name),
+                               f"holding category '{c}' is not a category of feature '{f.name}'"
+                               f"{suggest(c, f.categories)}")
+    if len(f.categories) != 2:
+        raise FeatureError(sc.files.get("features", sc.root), ("features", f.name),
+                           f"the holding filter has two categories {list(categories)}, the kb {list(f.categories)}")
+    kw = {"categories": tuple(categories)}
+    if "p_grasp" in sc.params:
+        kw["attempt_success"] = float(sc.params["p_grasp"])
+    model = HoldingModel(**kw)
+    skill_of = {a.name: SKILL_OF_PROGRAM[a.program] for a in sc.actions if a.program in SKILL_OF_PROGRAM}
+    return HoldingFeature(f.name, model, np.array([f.index(c) for c in categories], dtype=np.intp),
+                          MappingProxyType(skill_of))
+
+
+def _sources(sc: Scenario, location: LocationFeature, hmms: tuple[HmmFeature, ...],
+             background: Mapping[str, str]) -> tuple[SourceSpec, ...]:
+    out = []
+    for src in sc.sources:
+        if src.feature == location.feature:
+            stream = LOCALIZATION
+            cats = sc.feature(location.feature).categories
+            if src.categories != cats:
+                raise src.where.error(f"categories {list(src.categories)} differ from the location feature's "
+                                      f"{list(cats)} (the region filter's most likely category is the observation)",
+                                      "categories")
+        else:
+            h = next((h for h in hmms if h.source == src.name), None)
+            if h is None:
+                raise src.where.error("no measurement stream delivers this source")
+            stream = h.stream
+        bg = background.get(src.name)
+        if bg is not None and bg not in src.categories:
+            bg = None
+        out.append(SourceSpec(src.name, stream, src.categories, bg))
+    return tuple(out)
+
+
+def build(sc: Scenario, vocabulary: Mapping[str, Sequence[str]] | None = None,
+          streams: Mapping[str, str] = STREAMS, holding_categories: tuple[str, str] = ("cup", "none"),
+          background: Mapping[str, str] = MappingProxyType({"speech": "silence"})) -> FeatureFilters:
+    """The feature filters of scenario ``sc`` (see the module docstring).
+
+    ``vocabulary`` maps a recogniser stream (``speech``, ``activity``) to its labels, checked
+    against the kb; ``streams`` maps each recogniser stream to the kb source it delivers;
+    ``holding_categories`` names the (held, empty) categories of the holding feature;
+    ``background`` names, per kb source, its "nothing happened" category (for the classic
+    POMDP's observation of an action, see :mod:`layers.filter.modes`).
+    """
+    vocabulary = vocabulary or {}
+    for stream in vocabulary:
+        if stream not in streams:
+            raise FeatureError(sc.root, None, f"vocabulary for unknown stream '{stream}'{suggest(stream, streams)}")
+    location = _location(sc)
+    hmms = tuple(_hmm(sc, name, streams, vocabulary) for name in sc.hmms)
+    used = {location.feature}
+    for h in hmms:
+        if h.feature in used:
+            raise sc.hmms[h.hmm.name].where.error(f"feature '{h.feature}' already has a filter", "feature")
+        used.add(h.feature)
+    for stream in streams:
+        if not any(h.stream == stream for h in hmms):
+            raise FeatureError(sc.files.get("hmm", sc.root), ("hmm",),
+                               f"no [hmm.NAME] table has source '{streams[stream]}' (for the {stream} stream)")
+    holding = _holding(sc, used, holding_categories)
+    fusion = Fusion(sc.feature_names, tuple(f.categories for f in sc.features), sc.state_names,
+                    tuple(sc.membership(f).astype(bool) for f in sc.feature_names))
+    initial = []
+    for f in sc.feature_names:
+        h = next((h for h in hmms if h.feature == f), None)
+        p = np.array(h.hmm.initial) if h is not None else initial_marginal(sc, f)
+        p.setflags(write=False)
+        initial.append(p)
+    return FeatureFilters(
+        scenario=sc.name, features=sc.feature_names, categories=tuple(f.categories for f in sc.features),
+        fusion=fusion, location=location, hmms=hmms, holding=holding, initial=tuple(initial),
+        sources=_sources(sc, location, hmms, background), actions=sc.action_names,
+    )

@@ -1,0 +1,166 @@
+"""The filter process: measurements and executed actions in, features and belief out at 20 Hz.
+
+``layers run filter --scenario waiter --mode fpomdp|pomdp|mdp`` (the runtime calls
+:func:`add_arguments` and :func:`make_node`). The node subscribes to
+
+- ``control/localization``, ``control/speech``, ``control/activity``, ``control/force_torque``
+  (the measurements of the feature filters),
+- ``sequencer/executed`` (the robot act ``u`` of the HMMs, grasp and place outcomes, and the
+  decision step of the classic POMDP),
+- ``clock``: on every tick it advances the filters to the clock's time and publishes
+  ``filter/features`` then ``filter/belief``, both stamped with the clock's ``stamp_ns`` (the
+  simulator at ``--rate max`` waits for that belief before its next tick).
+
+Payloads that do not decode are rejected by the transport before the callbacks. The node also
+rejects what decodes but makes no sense to the kb (an utterance or activity it does not know,
+a measurement that makes every state impossible, an action it does not know, a clock going
+backwards): each is counted with ``bus.diagnostics.count_rejected(key, reason, message)``,
+logged, and the filters keep their last good state. Staleness goes in the features message's
+``stale`` field; the node also logs each change. The counters reach ``diagnostics/filter`` through the
+process runner (:mod:`layers.transport.process`), which publishes them every wall second.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+
+import numpy as np
+
+from layers import kb
+from layers.filter import features as features_mod
+from layers.filter.modes import MODES, Mode, Rejected, TimeConfig, make
+from layers.transport.bus import Bus, Handle
+from layers.transport.messages import (
+    Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, Speech,
+)
+from layers.transport.node import Node
+
+log = logging.getLogger(__name__)
+
+KB_ROOT = Path(__file__).resolve().parents[2] / "kb"
+
+
+class FilterNode(Node):
+    """Drives one :class:`~layers.filter.modes.Mode` from the bus."""
+
+    name = "filter"
+
+    def __init__(self, mode: Mode) -> None:
+        self.mode = mode
+        self.bus: Bus | None = None
+        self.stale: tuple[str, ...] = ()
+        self.ticks = 0
+        self._handles: list[Handle] = []
+
+    # -- wiring -------------------------------------------------------------------------------
+    def start(self, bus: Bus) -> None:
+        self.bus = bus
+        subs = (
+            ("control/localization", Localization, self._on_localization),
+            ("control/speech", Speech, self._on_speech),
+            ("control/activity", Activity, self._on_activity),
+            ("control/force_torque", ForceTorque, self._on_force_torque),
+            ("sequencer/executed", Executed, self._on_executed),
+            ("clock", Clock, self._on_clock),
+        )
+        for key, kind, callback in subs:
+            self._handles.append(bus.subscribe(key, kind, callback))
+        log.info("filter (%s) started on namespace '%s'", self.mode.name, bus.namespace)
+
+    def close(self) -> None:
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+
+    def _guard(self, key: str, apply) -> None:
+        """Run ``apply``; a :class:`Rejected` is counted, logged, and the state is kept."""
+        try:
+            apply()
+        except Rejected as e:
+            self.bus.diagnostics.count_rejected(key, e.reason, str(e))
+            log.warning("rejected on '%s': %s", key, e)
+
+    # -- callbacks ----------------------------------------------------------------------------
+    def _on_localization(self, m: Localization) -> None:
+        self._guard("control/localization",
+                    lambda: self.mode.on_localization(m.stamp_ns, (m.x_m, m.y_m, m.yaw_rad), m.covariance))
+
+    def _on_speech(self, m: Speech) -> None:
+        self._guard("control/speech", lambda: self.mode.on_speech(m.stamp_ns, m.utterances, m.probs))
+
+    def _on_activity(self, m: Activity) -> None:
+        self._guard("control/activity", lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs))
+
+    def _on_force_torque(self, m: ForceTorque) -> None:
+        self._guard("control/force_torque",
+                    lambda: self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm)))
+
+    def _on_executed(self, m: Executed) -> None:
+        self._guard("sequencer/executed", lambda: self.mode.on_executed(m.action, m.outcome, m.start_ns, m.end_ns))
+
+    def _on_clock(self, m: Clock) -> None:
+        self._guard("clock", lambda: self._tick(m.stamp_ns))
+
+    def _tick(self, now_ns: int) -> None:
+        report, b = self.mode.tick(now_ns)
+        if report.stale != self.stale:
+            log.warning("stale features at %d ns: %s", now_ns, list(report.stale) or "none")
+            self.stale = report.stale
+        self.bus.publish("filter/features", Features(stamp_ns=now_ns, features=report.state.to_dict(),
+                                                      stale=tuple(report.stale)))
+        b = np.asarray(b, dtype=float)
+        self.bus.publish("filter/belief", Belief(stamp_ns=now_ns, states=self.mode.tracker.ff.fusion.states,
+                                                 probs=tuple(float(v) for v in b / b.sum())))
+        self.ticks += 1
+
+
+# -- process -------------------------------------------------------------------------------------
+
+
+def scenario_root(name: str) -> Path:
+    """A scenario by directory (``kb/waiter``) or by name (``waiter``, under the shipped ``kb/``)."""
+    p = Path(name)
+    if p.is_dir():
+        return p
+    shipped = KB_ROOT / name
+    if shipped.is_dir():
+        return shipped
+    raise kb.KbError(p, None, "no such scenario directory (expected kb/NAME with the scenario's .toml files)")
+
+
+def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = TimeConfig()) -> FilterNode:
+    """A filter node for ``scenario`` (a directory or a shipped name) in ``mode``."""
+    sc = kb.load(scenario_root(str(scenario)))
+    ff = features_mod.build(sc)
+    model = kb.compile_model(sc)[0] if mode in ("pomdp", "mdp") else None
+    return FilterNode(make(mode, ff, model, config))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The filter's flags. ``--mode`` is also spelt ``--filter-mode``: Zenoh's transport flags
+    have a ``--mode`` of their own, and when they are on ``parser`` already only
+    ``--filter-mode`` is added."""
+    try:
+        parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
+    except argparse.ArgumentError:
+        pass  # the runtime's common flags already have it
+    help_ = ("belief of the controller: fused feature filters (fpomdp), classic Bayes update with the kb "
+             "model (pomdp), or its most likely state (mdp); default: %(default)s")
+    try:
+        parser.add_argument("--mode", "--filter-mode", dest="filter_mode", choices=MODES, default="fpomdp", help=help_)
+    except argparse.ArgumentError:
+        parser.add_argument("--filter-mode", dest="filter_mode", choices=MODES, default="fpomdp", help=help_)
+    g = parser.add_argument_group("filter time (simulated)")
+    g.add_argument("--stale-after-s", type=float, default=1.0,
+                   help="a feature whose sensor is silent this long is reported stale (default: %(default)s)")
+    g.add_argument("--location-diffusion", type=float, default=0.05, metavar="M2_PER_S",
+                   help="growth of a stale localisation's x and y variances, m^2/s (default: %(default)s)")
+
+
+def make_node(args: argparse.Namespace) -> Node:
+    """The filter node from the flags of :func:`add_arguments`."""
+    config = TimeConfig(stale_after_ns=int(round(getattr(args, "stale_after_s", 1.0) * 1e9)),
+                        location_diffusion_m2_per_s=getattr(args, "location_diffusion", 0.05))
+    return build_node(args.scenario, getattr(args, "filter_mode", "fpomdp"), config)
