@@ -352,12 +352,14 @@ class PlaceObject(_ArmSkill):
 class SpeakText(SimSkill):
     name = "SpeakText"
     resources = frozenset({"voice"})
-    params = (Param("text", str, choices=ROBOT_UTTERANCES), Param("duration_s", float, 1.5))
+    # ``utterance`` is the dialogue act the person hears; ``text`` the words, for people and logs
+    params = (Param("utterance", str, choices=ROBOT_UTTERANCES), Param("text", str, ""),
+              Param("duration_s", float, 1.5))
 
     def _step(self, now_ns: int) -> SkillFeedback | SkillResult:
         t = self.elapsed_s(now_ns)
         if t + 1e-9 >= self.p["duration_s"]:
-            self.world.say(self.p["text"])
+            self.world.say(self.p["utterance"])
             return SkillResult(True, "", {"duration_s": t})
         return SkillFeedback(t / self.p["duration_s"], "speaking")
 

@@ -70,9 +70,9 @@ class SkillSpec:
 WAITER_SKILLS: Mapping[str, SkillSpec] = MappingProxyType({
     "DriveToPos": SkillSpec(("target",)),
     "GraspObject": SkillSpec(("object",)),
-    "PlaceObject": SkillSpec(("object", "target")),
-    "SpeakText": SkillSpec(("text",)),
-    "MonitorHumanActivity": SkillSpec(("duration_ns",)),
+    "PlaceObject": SkillSpec(("location",)),
+    "SpeakText": SkillSpec(("utterance",), ("text",)),
+    "MonitorHumanActivity": SkillSpec(("duration_s",)),
 })
 
 KINDS = ("skill", "sequence", "select", "parallel", "retry", "timeout_s", "timeout_ns",

@@ -31,7 +31,7 @@ there = {expand = "drive", target = "counter"}
 tries = {retry = 3, child = "grasp"}
 grasp = {skill = "GraspObject", object = "cup"}
 both = {parallel = ["say", "pause"], policy = "any"}
-say = {skill = "SpeakText", text = "Got it"}
+say = {skill = "SpeakText", utterance = "ask", text = "Got it"}
 pause = {wait_ns = 5}
 which = {select = [
     {when = "feature.dialogue.want_cup > 0.6 and not belief_max == 's_idle'", then = "ok"},
@@ -59,7 +59,7 @@ def test_a_good_file_loads_into_the_expected_tree(tmp_path):
     there, tries, both, which = steps.children
     assert there == Expand("there", "drive", {"target": "counter"}, False)
     assert tries == Retry("tries", Skill("grasp", "GraspObject", {"object": "cup"}), 3)
-    assert both == Parallel("both", (Skill("say", "SpeakText", {"text": "Got it"}), Wait("pause", 5)), "any")
+    assert both == Parallel("both", (Skill("say", "SpeakText", {"utterance": "ask", "text": "Got it"}), Wait("pause", 5)), "any")
     assert isinstance(which, Select) and which.branches[1].condition is None
     assert which.branches[0].condition.expr == BoolOp("and", (
         Compare(">", Name(("feature", "dialogue", "want_cup")), Const(0.6)),
@@ -98,7 +98,7 @@ def broken(tmp_path, old: str, new: str, **kw):
     ('object = "cup"', 'thing = "cup"',
      r":15: \[programs.fetch.nodes.grasp\] node fetch/steps/tries/grasp: skill 'GraspObject' has no parameter 'thing'"),
     ('text = "Got it"', 'txt = "Got it"', r"skill 'SpeakText' has no parameter 'txt'; did you mean 'text'\?"),
-    ('{skill = "SpeakText", text = "Got it"}', '{skill = "SpeakText"}', r"skill 'SpeakText' needs parameter 'text'"),
+    ('{skill = "SpeakText", utterance = "ask", text = "Got it"}', '{skill = "SpeakText"}', r"skill 'SpeakText' needs parameter 'utterance'"),
     ('"tries", "both"', '"tries", "bth"',
      r":12: \[programs.fetch.nodes.steps\] node fetch/steps: 'sequence' names node 'bth', which is not defined; "
      r"did you mean 'both'\?"),
@@ -209,4 +209,4 @@ def test_condition_literals_parse_to_numbers_strings_and_booleans():
 
 def test_waiter_skills_list_the_papers_five():
     assert sorted(WAITER_SKILLS) == ["DriveToPos", "GraspObject", "MonitorHumanActivity", "PlaceObject", "SpeakText"]
-    assert WAITER_SKILLS["PlaceObject"] == SkillSpec(("object", "target"))
+    assert WAITER_SKILLS["PlaceObject"] == SkillSpec(("location",))

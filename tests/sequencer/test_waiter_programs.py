@@ -67,16 +67,16 @@ def test_drive_gives_up_after_two_minutes(programs):
 
 
 def test_talk_speaks_while_watching(programs):
-    d = Driver(Execution(programs, "talk", {"text": "Hello! Would you like a cup?"}))
+    d = Driver(Execution(programs, "talk", {"utterance": "ask", "text": "Hello! Would you like a cup?"}))
     t = d.tick(0)
     assert [(c.skill, dict(c.params)) for c in t.commands] == [
-        ("SpeakText", {"text": "Hello! Would you like a cup?"}), ("MonitorHumanActivity", {"duration_ns": 5 * S})]
+        ("SpeakText", {"utterance": "ask", "text": "Hello! Would you like a cup?"}), ("MonitorHumanActivity", {"duration_s": 5.0})]
 
 
 def test_place_puts_the_cup_where_the_robot_most_likely_is(programs):
     d = Driver(Execution(programs, "place"))
     t = d.tick(0, features=AT_TABLE_B)
-    assert dict(t.commands[0].params) == {"object": "cup", "target": "table_b"}
+    assert dict(t.commands[0].params) == {"location": "table_b"}
 
 
 def test_the_state_machine_serves_a_cup_and_starts_again(programs):
@@ -108,12 +108,13 @@ def test_the_state_machine_serves_a_cup_and_starts_again(programs):
     d.tick(40 * S, ("to_table/drive/bounded/go", "succeeded"), features=WANTS_A)
     d.tick(41 * S, ("steps/put/deliver/steps/put", "succeeded"), features=NOBODY)
     assert d.ex.program == "fsm" and d.ex.state is State.RUNNING
-    skills = [(c.skill, c.params.get("target") or c.params.get("text") or c.params.get("object")) for c in d.started]
+    skills = [(c.skill, c.params.get("target") or c.params.get("utterance") or c.params.get("location")
+               or c.params.get("object")) for c in d.started]
     assert skills == [
         ("DriveToPos", "wait"), ("MonitorHumanActivity", None), ("MonitorHumanActivity", None),
-        ("SpeakText", "Hello! Would you like a cup?"), ("MonitorHumanActivity", None),
+        ("SpeakText", "ask"), ("MonitorHumanActivity", None),
         ("DriveToPos", "counter"), ("GraspObject", "cup"), ("DriveToPos", "wait"),
-        ("SpeakText", "Where shall I bring your cup: to table A or to table B?"), ("MonitorHumanActivity", None),
+        ("SpeakText", "ask_where"), ("MonitorHumanActivity", None),
         ("DriveToPos", "table_a"), ("PlaceObject", "table_a"), ("DriveToPos", "wait"),
     ]
     # the tree never grew: the deepest path is that of fsm_fetch's grasp

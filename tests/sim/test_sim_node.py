@@ -71,7 +71,7 @@ def conversation(scenario, seed, ticks=70):
     s.goal("MonitorHumanActivity", "m", duration_s=10.0)
     s.goal("DriveToPos", "d", target="counter")
     for k in range(3):
-        s.goal("SpeakText", f"s{k}", text="ask", duration_s=0.1)
+        s.goal("SpeakText", f"s{k}", utterance="ask", duration_s=0.1)
         s.run(ticks // 3)
     s.close()
     return s.raw
@@ -154,7 +154,7 @@ def test_cancel_and_an_exhausted_budget_abort_the_goal(waiter):
 def test_speech_each_tick_with_the_true_word_ranked_high(waiter):
     s = System(waiter, 2, chatty(waiter))
     for k in range(6):
-        s.goal("SpeakText", f"s{k}", text="ask_where", duration_s=0.1)
+        s.goal("SpeakText", f"s{k}", utterance="ask_where", duration_s=0.1)
         s.run(30)
     speech = s.decoded("control/speech", Speech)
     clocks = s.decoded("clock", Clock)

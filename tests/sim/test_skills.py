@@ -93,7 +93,7 @@ def test_speak_reaches_the_person_and_monitor_turns_the_camera_on():
     with at("wait") as w:
         w.people.present, w.people.wants = True, False
         srv = skill_server(w)
-        assert run(w, srv, "SpeakText", {"text": "ask"}).state is SkillState.SUCCEEDED
+        assert run(w, srv, "SpeakText", {"utterance": "ask"}).state is SkillState.SUCCEEDED
         said = [e.value for _ in range(40) for e in w.tick().events if e.kind == "utterance"]
         assert "no" in said
         assert not any(w.tick().activity for _ in range(20))          # camera off
@@ -107,7 +107,7 @@ def test_speak_reaches_the_person_and_monitor_turns_the_camera_on():
 @pytest.mark.parametrize("skill, params, node", [
     ("DriveToPos", {"target": "table_b"}, "wait"),
     ("GraspObject", {}, "counter"),
-    ("SpeakText", {"text": "ask_where", "duration_s": 2.0}, "wait"),
+    ("SpeakText", {"utterance": "ask_where", "duration_s": 2.0}, "wait"),
     ("MonitorHumanActivity", {"duration_s": 5.0}, "wait"),
 ])
 def test_each_skill_can_be_halted(skill, params, node):

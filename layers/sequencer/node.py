@@ -1,0 +1,182 @@
+"""The ``sequencer`` process: the executive (:mod:`layers.sequencer.executive`) on a bus.
+
+``layers run sequencer --scenario waiter --controller fpomdp`` loads the scenario's actions and
+``programs.toml``, and then
+
+- consumes ``clock`` (each message is one tick), ``filter/belief``, ``filter/features`` and
+  ``control/skill/*/status``;
+- queries ``reasoner/decide`` with the latest belief each time a program has finished
+  (``--decide-timeout`` wall seconds; no answer: the safe action, then ask again);
+- publishes ``control/skill/{skill}/goal`` (a cancel is the goal's id with ``cancel=True`` and
+  the reason in ``params["reason"]``), every node state change on
+  ``sequencer/status`` and every finished action on ``sequencer/executed``.
+
+``--controller fsm`` asks no reasoner: it runs the ``fsm`` program on the feature state.
+``--stale-after S`` (simulated seconds) bounds the age of a usable belief.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+from pathlib import Path
+from typing import Mapping
+
+from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
+from layers.sequencer.program import Program, StartGoal
+from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
+from layers.transport.messages import (
+    Belief, Clock, DecideRequest, Decision, Executed, Features, SequencerStatus, SkillGoal, SkillStatus,
+)
+from layers.transport.node import Node
+
+log = logging.getLogger(__name__)
+
+CONTROLLERS = ("fpomdp", "pomdp", "mdp", "hpomdp", "fsm")
+DECIDE_TIMEOUT_S = 0.5
+
+
+class SequencerNode(Node):
+    """Ticks ``executive`` on the clock and does its I/O on the bus."""
+
+    name = "sequencer"
+
+    def __init__(self, executive: Executive, *, decide_timeout_s: float = DECIDE_TIMEOUT_S) -> None:
+        self.executive = executive
+        self.decide_timeout_s = decide_timeout_s
+        self.now_ns: int | None = None
+        self.failed_queries: dict[str, int] = {}
+        self._belief: Belief | None = None
+        self._bus: Bus | None = None
+        self._handles: list[Handle] = []
+
+    def start(self, bus: Bus) -> None:
+        self._bus = bus
+        subs = [("filter/belief", Belief, self._on_belief), ("filter/features", Features, self._on_features),
+                ("control/skill/*/status", SkillStatus, self._on_status), ("clock", Clock, self._on_clock)]
+        for key, kind, cb in subs:
+            self._handles.append(bus.subscribe(key, kind, cb))
+        log.info("sequencer (%s) started on namespace %s", self.executive.mode, bus.namespace)
+
+    def close(self) -> None:
+        for h in reversed(self._handles):
+            h.close()
+        self._handles.clear()
+        self._bus = None
+
+    # callbacks ---------------------------------------------------------------------------------
+    def _on_belief(self, msg: Belief) -> None:
+        self._belief = msg
+        self.executive.on_belief(Snapshot(msg.stamp_ns, msg.states, msg.probs))
+
+    def _on_features(self, msg: Features) -> None:
+        self.executive.on_features(msg.stamp_ns, msg.features)
+
+    def _on_status(self, msg: SkillStatus) -> None:
+        self.executive.on_skill(msg.goal_id, msg.state, msg.reason)
+
+    def _on_clock(self, msg: Clock) -> None:
+        if self.now_ns is not None and msg.stamp_ns < self.now_ns:
+            log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)
+            return
+        self.now_ns = now = msg.stamp_ns
+        step = self.executive.tick(now)
+        self._emit(step)
+        if step.ask is not None:
+            choice, problem = self._ask(now, step.ask)
+            self._emit(self.executive.decided(now, choice, problem))
+
+    # I/O ---------------------------------------------------------------------------------------
+    def _ask(self, now_ns: int, snap: Snapshot) -> tuple[Choice | None, str]:
+        belief = self._belief
+        if belief is None or belief.stamp_ns != snap.stamp_ns:
+            belief = Belief(stamp_ns=snap.stamp_ns, states=snap.states, probs=snap.probs)
+        try:
+            d = self._bus.query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision,
+                                self.decide_timeout_s)
+        except (QueryTimeout, QueryError) as exc:
+            kind = "timeout" if isinstance(exc, QueryTimeout) else "error"
+            self.failed_queries[kind] = self.failed_queries.get(kind, 0) + 1
+            log.warning("%d ns: %s", now_ns, exc)
+            return None, str(exc)
+        return Choice(d.action, d.belief_stamp_ns, d.value), ""
+
+    def _emit(self, step: Step) -> None:
+        bus, now = self._bus, step.stamp_ns
+        for c in step.commands:
+            if isinstance(c, StartGoal):
+                goal = SkillGoal(stamp_ns=now, goal_id=c.goal_id, skill=c.skill, params=_params(c.params))
+            else:
+                goal = SkillGoal(stamp_ns=now, goal_id=c.goal_id, skill=c.skill, params={"reason": c.reason},
+                                 cancel=True)
+            bus.publish(f"control/skill/{c.skill}/goal", goal)
+        for s in step.statuses:
+            bus.publish("sequencer/status", SequencerStatus(stamp_ns=now, program=s.program, node_path=s.node_path,
+                                                            state=s.state, action=s.action))
+        for f in step.finished:
+            bus.publish("sequencer/executed", Executed(stamp_ns=now, action=f.action, start_ns=f.start_ns,
+                                                       end_ns=f.end_ns, outcome=f.outcome))
+
+
+def _params(params: Mapping) -> dict:
+    """Program parameters as skill-goal parameters (a list becomes a comma-separated string)."""
+    return {k: ",".join(map(str, v)) if isinstance(v, tuple) else v for k, v in params.items()}
+
+
+# -- the process ---------------------------------------------------------------------------------
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The sequencer's own flags."""
+    parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
+    parser.add_argument("--controller", default="fpomdp", choices=CONTROLLERS,
+                        help="fsm: run the fsm program, no reasoner; else ask the reasoner (default: %(default)s)")
+    parser.add_argument("--stale-after", type=float, default=1.0, metavar="S",
+                        help="simulated seconds after which a belief is too old to act on (default: %(default)s)")
+    parser.add_argument("--decide-timeout", type=float, default=DECIDE_TIMEOUT_S, metavar="S",
+                        help="wall seconds to wait for the reasoner (default: %(default)s)")
+    parser.add_argument("--safe-action", default=None, metavar="ACTION",
+                        help="action run when no decision can be trusted (default: the kb's, else idle)")
+
+
+def scenario_root(name: str) -> Path:
+    """A scenario directory by path (``kb/waiter``) or by name (``waiter``, under the repo's ``kb/``)."""
+    p = Path(name)
+    if p.is_dir():
+        return p
+    shipped = Path(__file__).resolve().parents[2] / "kb" / name
+    if "/" not in name and shipped.is_dir():
+        return shipped
+    raise FileNotFoundError(f"--scenario {name}: no such scenario directory (expected kb/NAME with .toml files)")
+
+
+def load_scenario(root: Path) -> tuple[Mapping[str, Program], dict, str | None]:
+    """The programs (checked against the scenario), the actions and the kb's safe action, if any."""
+    from layers import kb
+    from layers.sequencer.loader import WAITER_SKILLS, load
+
+    sc = kb.load(root)
+    actions = {a.name: (a.program, dict(a.params)) for a in sc.actions}
+    programs = load(root / "programs.toml", WAITER_SKILLS, features={f.name: f.categories for f in sc.features},
+                    states=sc.state_names, actions=actions)
+    safe = (sc.reserved.get("sequencer") or {}).get("safe_action")
+    return programs, actions, safe
+
+
+def build(scenario: str | Path, controller: str = "fpomdp", *, stale_after_s: float = 1.0,
+          decide_timeout_s: float = DECIDE_TIMEOUT_S, safe_action: str | None = None) -> SequencerNode:
+    if controller == "hpomdp":
+        raise ValueError("controller 'hpomdp' is not available yet: the hierarchical policy (H-POMDP, seed 000) "
+                         "comes with a later issue; use fpomdp, pomdp, mdp or fsm")
+    if controller not in CONTROLLERS:
+        raise ValueError(f"unknown controller '{controller}'; expected one of {', '.join(CONTROLLERS)}")
+    programs, actions, kb_safe = load_scenario(scenario_root(str(scenario)))
+    safe = safe_action or kb_safe or "idle"
+    config = Config(stale_ns=round(stale_after_s * 1e9), safe_action=safe)
+    mode = "fsm" if controller == "fsm" else "reasoner"
+    return SequencerNode(Executive(programs, actions, mode=mode, config=config), decide_timeout_s=decide_timeout_s)
+
+
+def make_node(args: argparse.Namespace) -> SequencerNode:
+    """The node of ``layers run sequencer`` from its parsed flags."""
+    return build(args.scenario, args.controller, stale_after_s=args.stale_after,
+                 decide_timeout_s=args.decide_timeout, safe_action=args.safe_action)
