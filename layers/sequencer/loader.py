@@ -50,9 +50,9 @@ from types import MappingProxyType
 from typing import Any, Collection, Mapping
 
 from layers.kb.errors import KbError, suggest
+from layers.sequencer.condition import Arith, BoolOp, Compare, Condition, Const, Name, Not
 from layers.sequencer.program import (
-    Arith, BoolOp, Branch, Check, Compare, Condition, Const, Expand, Name, Node, Not, Parallel, Program,
-    Retry, Select, Sequence, Skill, State, Timeout, Wait,
+    Branch, Check, Expand, Node, Parallel, Program, Retry, Select, Sequence, Skill, State, Timeout, Wait,
 )
 
 log = logging.getLogger(__name__)

@@ -10,9 +10,8 @@ import pytest
 from layers.sequencer.loader import (
     ConditionError, ProgramError, SkillSpec, WAITER_SKILLS, check_condition, load, parse_condition, _Names,
 )
-from layers.sequencer.program import (
-    Arith, BoolOp, Compare, Const, Expand, Name, Not, Parallel, Retry, Select, Sequence, Skill, Timeout, Wait,
-)
+from layers.sequencer.condition import Arith, BoolOp, Compare, Const, Name, Not
+from layers.sequencer.program import Expand, Parallel, Retry, Select, Sequence, Skill, Timeout, Wait
 
 GOOD = """\
 [programs.drive]
