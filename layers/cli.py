@@ -28,7 +28,7 @@ EPILOG_EVALUATE = """example:
 """
 
 
-class CliError(Exception):
+class CliError(ValueError):
     """A problem the user can fix; printed as one line, exit status 2."""
 
 

@@ -3,7 +3,363 @@
 from __future__ import annotations
 
 import argparse
+import json
+import logging
+import os
+import signal
+import sys
+import threading
+from pathlib import Path
+
+log = logging.getLogger(__name__)
+
+RAW = argparse.RawDescriptionHelpFormatter
+
+EPILOG_RUN = """examples:
+  layers run router                                      (what zenohd would be, on tcp/127.0.0.1:7447)
+  layers run filter --scenario waiter --connect tcp/127.0.0.1:7447
+  layers run recorder --out run.mcap --exclude 'diagnostics/*'
+  layers run sim --help                                  (the flags of one process)
+"""
+EPILOG_ROUTER = """example:
+  layers router --listen tcp/127.0.0.1:7447
+"""
+EPILOG_LAUNCH = """examples:
+  layers launch waiter --controller fpomdp --minutes 3 --rate max --record run.mcap
+  layers launch waiter --nodes filter,reasoner,sequencer,sim --restart --json
+"""
+EPILOG_DEMO = """example:
+  layers demo --minutes 3 --rate max     (records to recordings/demo-YYYYmmdd-HHMMSS.mcap)
+"""
+EPILOG_RECORD = """examples:
+  layers record run.mcap --connect tcp/127.0.0.1:7447
+  layers record run.mcap --exclude 'diagnostics/*' --split-size 100
+"""
+EPILOG_REPLAY = """examples:
+  layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447
+  layers replay run.mcap --rate max --include 'control/**' --include clock
+  layers replay run.mcap --remap filter/belief=filter/belief --start 30 --duration 60 --loop
+"""
+EPILOG_INFO = """example:
+  layers info recordings/demo-20260101-120000.mcap --json
+"""
 
 
+class _Stop:
+    """SIGINT/SIGTERM set an event while in the ``with`` block (then the old handlers return)."""
+
+    def __init__(self) -> None:
+        self.event = threading.Event()
+        self._old: dict[int, object] = {}
+
+    def __enter__(self) -> threading.Event:
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, lambda *_: self.event.set())
+        return self.event
+
+    def __exit__(self, *exc: object) -> None:
+        for sig, old in self._old.items():
+            signal.signal(sig, old)
+
+
+class CommandError(ValueError):
+    """A problem the user can fix; ``layers`` prints it as one line and exits with status 2.
+
+    (A ValueError, which ``layers.cli.main`` reports that way, rather than ``layers.cli.CliError``:
+    under ``python -m layers.cli`` that module is ``__main__``, and its CliError another class.)
+    """
+
+
+def _cli_error(text: str) -> Exception:
+    return CommandError(text)
+
+
+# run -------------------------------------------------------------------------------------
+def node_parser(name: str) -> argparse.ArgumentParser:
+    """The parser of ``layers run NAME``: the node's flags, then the transport flags."""
+    from layers.runtime import registry
+    from layers.transport import zenoh_bus
+
+    parser = argparse.ArgumentParser(prog=f"layers run {name}", formatter_class=RAW,
+                                     description=f"Run process '{name}' on a Zenoh bus until SIGINT/SIGTERM.")
+    zenoh_bus.add_arguments(parser)  # first: a node's add_arguments may check for clashes with them
+    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages (and Zenoh's at info)")
+    registry.add_node_arguments(name, parser)
+    return parser
+
+
+def run_node(name: str, argv: list[str], verbose: bool = False) -> int:
+    """``layers run NAME ARGV...``: build the node from its flags and run it as this process."""
+    from layers.runtime import registry
+    from layers.transport import process, zenoh_bus
+
+    if name == "router":
+        return cmd_router(router_parser().parse_args(argv))
+    process.die_with_parent()  # before the factory, which may take long (a policy to solve)
+    try:
+        parser = node_parser(name)
+        args = parser.parse_args(argv)
+        args.verbose = args.verbose or verbose
+        if args.verbose:
+            logging.getLogger().setLevel(logging.DEBUG)
+        node = registry.make_node(name, args)
+    except registry.NodeUnavailable as e:
+        raise _cli_error(str(e)) from None
+    try:
+        code = process.run_process(node, args, process=name)
+    except (zenoh_bus.SessionError, zenoh_bus.ConfigError) as e:
+        raise _cli_error(str(e)) from None
+    summary = getattr(node, "summary", None)
+    if callable(summary):
+        print(summary(), file=sys.stderr)
+    return _exit(code)
+
+
+def _exit(code: int) -> int:
+    """End this process now that its session is closed, skipping the interpreter's finalisation:
+    a node thread still inside Zenoh (one that did not return in its grace period) would
+    otherwise abort the process ("FATAL: exception not rethrown") as Python tears threads down."""
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    return run_node(args.name, list(args.rest), args.verbose)
+
+
+# router ----------------------------------------------------------------------------------
+def _add_router_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--listen", action="append", metavar="ENDPOINT",
+                   help="endpoint to listen on (repeatable; default tcp/127.0.0.1:7447)")
+    p.add_argument("--zenoh-config", metavar="FILE.json5", help="Zenoh configuration file, read first")
+
+
+def router_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="layers router", epilog=EPILOG_ROUTER, formatter_class=RAW)
+    _add_router_arguments(p)
+    return p
+
+
+def cmd_router(args: argparse.Namespace) -> int:
+    from layers.transport import process, zenoh_bus
+
+    process.die_with_parent()
+    process.configure_zenoh_log(bool(getattr(args, "verbose", False)))
+    listen = args.listen or [zenoh_bus.DEFAULT_ENDPOINT]
+    with _Stop() as stop:
+        try:
+            zenoh_bus.run_router(listen, args.zenoh_config, stop)
+        except zenoh_bus.ConfigError as e:
+            raise _cli_error(str(e)) from None
+        except zenoh_bus.zenoh.ZError as e:
+            raise _cli_error(f"cannot start the router on {', '.join(listen)}: {e}") from None
+    return 0
+
+
+# launch and demo ---------------------------------------------------------------------------
+def _progress(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def launch_system(args: argparse.Namespace, record: Path | None) -> int:
+    from layers.runtime import launch, registry
+
+    flags = {"--scenario": args.scenario, "--controller": args.controller, "--minutes": args.minutes,
+             "--rate": args.rate, "--seed": args.seed}
+    nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
+    options = launch.LaunchOptions(
+        nodes=nodes, flags=flags, record=record, restart=args.restart, minutes=args.minutes,
+        namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
+        timeout_s=args.timeout, verbose=args.verbose, progress=None if args.json else _progress,
+    )
+    try:
+        runner = launch.Launch(options)
+    except registry.NodeUnavailable as e:
+        raise _cli_error(str(e)) from None
+    if not args.json:
+        skipped = "".join(f"\n  skipped {n}: {why}" for n, why in runner.skipped.items())
+        _progress(f"launching {', '.join(runner.nodes)} on {runner.endpoint}{skipped}")
+    with _Stop() as stop:
+        runner.stop = stop
+        try:
+            summary = runner.run()
+        except launch.LaunchError as e:
+            raise _cli_error(str(e)) from None
+    if record is not None and record.exists():
+        from layers.transport.replay import RecordingError, recording_info
+
+        try:
+            info = recording_info(record)
+            summary["recording_messages"] = info.messages
+        except (RecordingError, ValueError) as e:
+            summary["recording_error"] = str(e)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(launch.format_summary(summary))
+    stopped = (0, None, -signal.SIGTERM)  # -SIGTERM: stopped by launch while still starting up
+    failed = [n for n, p in summary["processes"].items() if p["exit"] not in stopped]
+    return 1 if failed or summary["events"] else 0
+
+
+def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
+    from layers.transport import registry
+
+    if not demo:
+        p.add_argument("scenario", metavar="SCENARIO", help="a scenario of kb/, e.g. waiter")
+    p.add_argument("--controller", default="fpomdp" if demo else None, metavar="NAME",
+                   help="fsm, mdp, pomdp, fpomdp or hpomdp" + (" (default fpomdp)" if demo else ""))
+    p.add_argument("--minutes", type=float, default=3.0 if demo else None, metavar="M",
+                   help="simulated minutes to run" + (" (default 3)" if demo else ""))
+    p.add_argument("--rate", default="max" if demo else None, metavar="R",
+                   help="simulated seconds per wall second, or 'max'" + (" (default max)" if demo else ""))
+    p.add_argument("--seed", type=int, default=0 if demo else None, metavar="K", help="random seed")
+    if not demo:
+        p.add_argument("--record", metavar="FILE.mcap", help="record everything to FILE.mcap")
+    p.add_argument("--restart", action="store_true", help="restart a process that dies")
+    p.add_argument("--nodes", metavar="A,B,...",
+                   help="processes to start, in order (default: every available one, the simulator last)")
+    p.add_argument("--namespace", default=registry.DEFAULT_NAMESPACE, help="key prefix (default: %(default)s)")
+    p.add_argument("--log-dir", metavar="DIR", help="folder for the processes' logs (default: a new temporary one)")
+    p.add_argument("--timeout", type=float, metavar="S", help="stop after S wall seconds at the latest")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of progress and a summary")
+
+
+def cmd_launch(args: argparse.Namespace) -> int:
+    return launch_system(args, Path(args.record) if args.record else None)
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from layers.runtime.recorder import default_path
+
+    args.scenario = "waiter"
+    return launch_system(args, default_path("demo"))
+
+
+# record, replay, info ------------------------------------------------------------------------
+def cmd_record(args: argparse.Namespace) -> int:
+    argv = ["--out", args.file]
+    for flag, values in (("--include", args.include), ("--exclude", args.exclude)):
+        for v in values or ():
+            argv += [flag, v]
+    for flag, value in (("--split-size", args.split_size), ("--split-duration", args.split_duration)):
+        if value is not None:
+            argv += [flag, str(value)]
+    for flag in ("connect", "listen"):
+        for v in getattr(args, flag) or ():
+            argv += [f"--{flag}", v]
+    for flag in ("zenoh_config", "mode"):
+        if getattr(args, flag) is not None:
+            argv += [f"--{flag.replace('_', '-')}", getattr(args, flag)]
+    return run_node("recorder", argv + ["--namespace", args.namespace], args.verbose)
+
+
+def cmd_replay(args: argparse.Namespace) -> int:
+    from layers.runtime import replay
+    from layers.transport import process, zenoh_bus
+    from layers.transport.replay import RecordingError
+
+    try:
+        node = replay.make_node(args)
+    except RecordingError as e:
+        raise _cli_error(str(e)) from None
+    if args.namespace is None:
+        args.namespace = node.namespace
+    try:
+        code = process.run_process(node, args, process="replay")
+    except (zenoh_bus.SessionError, zenoh_bus.ConfigError) as e:
+        raise _cli_error(str(e)) from None
+    print(node.summary(), file=sys.stderr)
+    return _exit(code)
+
+
+def info_dict(path: str) -> dict:
+    from layers.transport.replay import recording_info
+
+    info = recording_info(path)
+    seconds = info.duration_ns / 1e9
+    return {
+        "path": str(info.path), "namespace": info.namespace, "messages": info.messages,
+        "start_ns": info.start_ns, "end_ns": info.end_ns, "duration_s": seconds, "complete": info.indexed,
+        "channels": [{"topic": c.topic, "schema": c.schema, "messages": c.messages,
+                      "rate_hz": (c.messages / seconds) if seconds > 0 else None} for c in info.channels],
+    }
+
+
+def cmd_info(args: argparse.Namespace) -> int:
+    d = info_dict(args.file)
+    if args.json:
+        print(json.dumps(d))
+        return 0
+    note = "" if d["complete"] else "  (no summary: recovered from an interrupted recording)"
+    print(f"{d['path']}: namespace '{d['namespace']}', {d['messages']} messages over "
+          f"{d['duration_s']:.2f} s of simulated time{note}")
+    width = max((len(c["topic"]) for c in d["channels"]), default=5)
+    print(f"  {'topic':{width}s}  {'schema':16s} {'messages':>9s} {'rate Hz':>9s}")
+    for c in d["channels"]:
+        rate = f"{c['rate_hz']:9.2f}" if c["rate_hz"] is not None else f"{'-':>9s}"
+        print(f"  {c['topic']:{width}s}  {c['schema']:16s} {c['messages']:9d} {rate}")
+    return 0
+
+
+# registration ---------------------------------------------------------------------------------
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Register this package's subcommands on the ``layers`` parser."""
+    from layers.runtime.recorder import add_selection_arguments
+    from layers.runtime.registry import NODES
+    from layers.runtime.replay import add_arguments as add_replay_arguments
+    from layers.transport import zenoh_bus
+
+    r = sub.add_parser("run", help="run one process (a node) until SIGINT/SIGTERM", epilog=EPILOG_RUN,
+                       formatter_class=RAW, add_help=True,
+                       description="Run process NAME: one of router, " + ", ".join(NODES) + ". "
+                       "Flags after NAME are the process's own and the transport flags "
+                       "(--connect, --listen, --zenoh-config, --namespace); 'layers run NAME --help' lists them.")
+    r.add_argument("name", metavar="NAME", help="the process to run")
+    r.add_argument("rest", nargs=argparse.REMAINDER, help="its flags")
+    r.set_defaults(func=cmd_run)
+
+    ro = sub.add_parser("router", help="a Zenoh router on the loopback (what zenohd would be)",
+                        epilog=EPILOG_ROUTER, formatter_class=RAW,
+                        description="Run a Zenoh session in router mode until SIGINT/SIGTERM.")
+    _add_router_arguments(ro)
+    ro.set_defaults(func=cmd_router)
+
+    la = sub.add_parser("launch", help="start the router and every process, supervise, summarise",
+                        epilog=EPILOG_LAUNCH, formatter_class=RAW,
+                        description="Start a router on a free loopback port and every process as its own OS "
+                        "process; show progress; stop at the end of the simulated time or on Ctrl-C.")
+    _add_launch_arguments(la, demo=False)
+    la.set_defaults(func=cmd_launch)
+
+    de = sub.add_parser("demo", help="launch the waiter scenario, recording it", epilog=EPILOG_DEMO,
+                        formatter_class=RAW, description="Launch the waiter scenario and record it to "
+                        "recordings/demo-YYYYmmdd-HHMMSS.mcap.")
+    _add_launch_arguments(de, demo=True)
+    de.set_defaults(func=cmd_demo)
+
+    rec = sub.add_parser("record", help="record every key under the namespace to MCAP", epilog=EPILOG_RECORD,
+                         formatter_class=RAW, description="The recorder process, standalone. Flags after the "
+                         "recorder's are the transport flags (--connect ...).")
+    rec.add_argument("file", metavar="FILE.mcap")
+    add_selection_arguments(rec)
+    rec.add_argument("--split-size", type=float, metavar="MB", help="start a new file every MB megabytes")
+    rec.add_argument("--split-duration", type=float, metavar="S",
+                     help="start a new file every S seconds of simulated time")
+    zenoh_bus.add_arguments(rec)
+    rec.set_defaults(func=cmd_record)
+
+    rp = sub.add_parser("replay", help="republish a recording with its simulated timing", epilog=EPILOG_REPLAY,
+                        formatter_class=RAW, description="Publish the messages of FILE.mcap on the bus at "
+                        "--rate, with the clock; pause/resume/step through {ns}/replay/control.")
+    add_replay_arguments(rp)
+    zenoh_bus.add_arguments(rp)
+    rp.set_defaults(namespace=None, func=cmd_replay)
+
+    inf = sub.add_parser("info", help="channels, counts, rates and duration of a recording", epilog=EPILOG_INFO,
+                         formatter_class=RAW, description="Summarise FILE.mcap from its MCAP summary.")
+    inf.add_argument("file", metavar="FILE.mcap")
+    inf.add_argument("--json", action="store_true", help="print one JSON object")
+    inf.set_defaults(func=cmd_info)

@@ -116,6 +116,17 @@ class Recorder:
         self.counts[key] = self.counts.get(key, 0) + 1
         return True
 
+    def flush(self) -> int:
+        """Write the chunk in progress to the file (crash safety); return the file size in bytes.
+
+        A recorder killed after this leaves a file from which every message written so far can
+        be recovered (:func:`layers.transport.replay.read_recording`).
+        """
+        if self._closed:
+            return self.path.stat().st_size
+        self._writer.flush()
+        return self._file.tell()
+
     def close(self) -> None:
         """Finish the file (summary, indexes) and close it; idempotent."""
         if self._closed:

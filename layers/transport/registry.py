@@ -22,7 +22,7 @@ from typing import Literal
 
 from layers.transport import keyexpr
 from layers.transport.messages import (
-    Activity, Belief, Clock, DecideRequest, Decision, Diagnostics, Executed, FaultEvent,
+    Activity, Belief, Clock, Control, ControlState, DecideRequest, Decision, Diagnostics, Executed, FaultEvent,
     Features, ForceTorque, Localization, Message, SequencerStatus, SkillGoal, SkillStatus,
     Speech, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance,
 )
@@ -91,6 +91,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("sim/truth/cup", TruthCup, EVENT),
     Stream("faults/**", FaultEvent, EVENT),
     Stream("diagnostics/*", Diagnostics, BACKGROUND),
+    Stream("recorder/control", Control, COMMAND, reply=ControlState),
+    Stream("replay/control", Control, COMMAND, reply=ControlState),
 )
 
 

@@ -13,10 +13,16 @@ Queries are not recorded; a node that queries needs its queryable on the same br
 from __future__ import annotations
 
 import logging
+import struct
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterator, Sequence, TypeVar
 
+import zstandard
+from mcap.exceptions import McapError
 from mcap.reader import make_reader
+from mcap.records import Channel, Message as McapMessage, Metadata
+from mcap.stream_reader import StreamReader
 
 from layers.transport import codec, keyexpr, registry
 from layers.transport.bus import MemoryBroker, MemoryBus
@@ -36,25 +42,127 @@ class RecordingError(ValueError):
 
 
 def read_recording(path: str | Path) -> tuple[str, list[tuple[int, str, bytes]]]:
-    """The namespace and the ``(log_time_ns, relative_key, data)`` of every message, in order."""
+    """The namespace and the ``(log_time_ns, relative_key, data)`` of every message, in order.
+
+    A file without its summary (the recorder was killed) is read record by record up to the
+    first incomplete or corrupt one: every chunk flushed before the crash is recovered.
+    """
     path = Path(path)
     if not path.is_file():
         raise RecordingError(path, "no such file")
+    try:
+        namespace, rows = _read_indexed(path)
+    except McapError as e:
+        log.warning("%s: no valid summary (%s); recovering what was written", path, e)
+        namespace, rows = _read_linear(path)
+    if namespace is None:
+        raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
+    rows.sort(key=lambda r: (r[0], r[1]))
+    return namespace, [(t, registry.relative_key(namespace, topic), data) for t, _, topic, data in rows]
+
+
+def _check_channel(path: Path, channel) -> None:
+    if channel.message_encoding != MESSAGE_ENCODING:
+        raise RecordingError(path, f"channel '{channel.topic}' has encoding '{channel.message_encoding}', expected 'json'")
+
+
+def _read_indexed(path: Path) -> tuple[str | None, list]:
     with open(path, "rb") as f:
         reader = make_reader(f)
         namespace = None
         for meta in reader.iter_metadata():
             if meta.name == METADATA_NAME:
                 namespace = meta.metadata.get("namespace")
-        if namespace is None:
-            raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
         rows = []
         for _schema, channel, message in reader.iter_messages(log_time_order=False):
-            if channel.message_encoding != MESSAGE_ENCODING:
-                raise RecordingError(path, f"channel '{channel.topic}' has encoding '{channel.message_encoding}', expected 'json'")
+            _check_channel(path, channel)
             rows.append((message.log_time, message.sequence, channel.topic, message.data))
-    rows.sort(key=lambda r: (r[0], r[1]))
-    return namespace, [(t, registry.relative_key(namespace, topic), data) for t, _, topic, data in rows]
+    return namespace, rows
+
+
+def _read_linear(path: Path) -> tuple[str | None, list]:
+    """Read records in file order until the first one that is cut off or fails its CRC."""
+    namespace = None
+    channels: dict[int, Channel] = {}
+    rows = []
+    with open(path, "rb") as f:
+        records = StreamReader(f, validate_crcs=True).records
+        while True:
+            try:
+                record = next(records)
+            except StopIteration:
+                break
+            except (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError) as e:
+                log.warning("%s: stopped at an incomplete record after %d messages (%s)", path, len(rows), e)
+                break
+            if isinstance(record, Metadata) and record.name == METADATA_NAME:
+                namespace = record.metadata.get("namespace")
+            elif isinstance(record, Channel):
+                _check_channel(path, record)
+                channels[record.id] = record
+            elif isinstance(record, McapMessage) and record.channel_id in channels:
+                rows.append((record.log_time, record.sequence, channels[record.channel_id].topic, record.data))
+    return namespace, rows
+
+
+@dataclass(frozen=True)
+class ChannelInfo:
+    """One channel of a recording: its topic, schema name and message count."""
+
+    topic: str
+    schema: str
+    messages: int
+
+
+@dataclass(frozen=True)
+class RecordingInfo:
+    """What ``layers info`` shows: from the MCAP summary, or a linear scan if it has none."""
+
+    path: Path
+    namespace: str
+    start_ns: int
+    end_ns: int
+    messages: int
+    channels: tuple[ChannelInfo, ...]
+    indexed: bool
+    """False if the file had no summary (recovered from an interrupted recording)."""
+
+    @property
+    def duration_ns(self) -> int:
+        return self.end_ns - self.start_ns
+
+
+def recording_info(path: str | Path) -> RecordingInfo:
+    """Channels, counts, time span and schema names of the recording at ``path``."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(path, "no such file")
+    try:
+        with open(path, "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            namespace = next((m.metadata.get("namespace") for m in reader.iter_metadata()
+                              if m.name == METADATA_NAME), None)
+    except McapError:
+        summary = None
+    if summary is None or summary.statistics is None:
+        namespace, rows = read_recording(path)
+        counts: dict[str, int] = {}
+        for _, key, _ in rows:
+            counts[key] = counts.get(key, 0) + 1
+        channels = tuple(ChannelInfo(registry.full_key(namespace, k), registry.type_for(k).__name__, n)
+                         for k, n in sorted(counts.items()))
+        times = [t for t, _, _ in rows] or [0]
+        return RecordingInfo(path, namespace, min(times), max(times), len(rows), channels, indexed=False)
+    if namespace is None:
+        raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
+    stats = summary.statistics
+    channels = tuple(sorted(
+        (ChannelInfo(c.topic, summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "",
+                     stats.channel_message_counts.get(cid, 0))
+         for cid, c in summary.channels.items()), key=lambda c: c.topic))
+    return RecordingInfo(path, namespace, stats.message_start_time, stats.message_end_time,
+                         stats.message_count, channels, indexed=True)
 
 
 class ReplayBus(MemoryBus):

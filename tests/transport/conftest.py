@@ -38,6 +38,8 @@ def sample_messages() -> dict[type[m.Message], m.Message]:
         m.Diagnostics(stamp_ns=8, process="filter", received={"control/speech": 3}, published={"filter/belief": 2},
                       rejected={"control/speech: Speech.probs: must sum to 1": 1}, last_rejection="x",
                       latency_samples=3, latency_mean_ns=1500.0, latency_max_ns=3000),
+        m.Control(stamp_ns=9, command="step", count=3),
+        m.ControlState(stamp_ns=9, process="replay", state="paused", detail={"played": 12, "path": "a.mcap"}),
     ]
     return {type(s): s for s in samples}
 

@@ -59,7 +59,7 @@ def test_file_layout_channels_schemas_and_compression(recording):
         assert len(topics) == len(STREAMS)
         assert all(c.message_encoding == "json" for c in topics.values())
         assert {s.encoding for s in summary.schemas.values()} == {"jsonschema"}
-        assert len(summary.schemas) == len(m.ALL_TYPES) - 1  # DecideRequest only travels in queries
+        assert len(summary.schemas) == len({s.kind for s in STREAMS})  # query-only types are not recorded
         assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
         assert summary.statistics.message_count == len(STREAMS) + 6
 

@@ -1,0 +1,429 @@
+"""``layers launch``: the router and every process as separate OS processes, supervised.
+
+Order of start: the router on a free loopback port; then, together, the recorder (if recording)
+and every process but the primary one (the simulator); once each has declared its liveliness
+token ``{ns}/alive/{process}`` (its factory has loaded the scenario and solved or loaded its
+policy by then, and a :class:`~layers.transport.node.Node` has declared its subscriptions), the
+simulator, so that its first tick finds its consumers subscribed. Each child runs
+``python -m layers.cli run NAME ... --connect tcp/127.0.0.1:PORT`` in its own session and
+process group, with stdout and stderr in ``{log_dir}/{name}.log``.
+
+While running, launch's own client session follows ``{ns}/clock`` (simulated time),
+``{ns}/reasoner/decision``, ``{ns}/sequencer/executed`` and ``{ns}/diagnostics/*`` and reports
+progress once a second. It ends when the primary process (the simulator, else the first of
+``nodes``) exits by itself, when the simulated time reaches ``minutes``, on SIGINT/SIGTERM, or
+after ``timeout_s`` of wall time; it then stops the processes (SIGTERM to the group, SIGKILL after
+:data:`STOP_TIMEOUT_S`): the others first, then the recorder, then the router. A process that dies
+is restarted (at most :data:`MAX_RESTARTS` times) with ``restart``. Whatever happens, every
+process group it started is killed before :meth:`Launch.run` returns.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import os
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable, Sequence
+
+from layers.runtime import registry
+from layers.transport.process import PARENT_ENV
+from layers.transport.messages import Clock, Decision, Diagnostics, Executed
+from layers.transport.zenoh_bus import ZenohBus, free_port
+
+log = logging.getLogger(__name__)
+
+DEFAULT_NODES = ("filter", "reasoner", "sequencer", "speech", "activity", "sim")
+"""Processes launched when ``nodes`` is not given, in start order (the simulator last)."""
+
+STARTUP_TIMEOUT_S = 120.0
+STOP_TIMEOUT_S = 3.0
+MAX_RESTARTS = 5
+
+
+class LaunchError(RuntimeError):
+    """The system could not be started; names the process and the end of its log."""
+
+
+@dataclass
+class Child:
+    """One OS process started by launch."""
+
+    name: str
+    argv: list[str]
+    log_path: Path
+    popen: subprocess.Popen | None = None
+    restarts: int = 0
+    exit_codes: list[int] = field(default_factory=list)
+
+    def start(self) -> None:
+        with open(self.log_path, "ab") as out:
+            self.popen = subprocess.Popen(
+                self.argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                start_new_session=True,
+                env={**os.environ, "PYTHONUNBUFFERED": "1", PARENT_ENV: str(os.getpid())},
+            )
+        log.info("started %s (pid %d): %s", self.name, self.popen.pid, " ".join(self.argv))
+
+    def poll(self) -> int | None:
+        return None if self.popen is None else self.popen.poll()
+
+    @property
+    def running(self) -> bool:
+        return self.popen is not None and self.popen.poll() is None
+
+    def signal_group(self, sig: int) -> None:
+        if self.popen is None:
+            return
+        try:
+            os.killpg(self.popen.pid, sig)
+        except ProcessLookupError:
+            pass
+
+    def tail(self, lines: int = 8) -> str:
+        try:
+            text = self.log_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join("    " + line for line in text[-lines:])
+
+
+def stop_children(children: Sequence[Child], timeout_s: float = STOP_TIMEOUT_S) -> None:
+    """SIGTERM each child's process group, wait up to ``timeout_s``, then SIGKILL the rest."""
+    for child in children:
+        if child.running:
+            child.signal_group(signal.SIGTERM)
+    deadline = time.monotonic() + timeout_s
+    for child in children:
+        if child.popen is None:
+            continue
+        try:
+            child.popen.wait(max(0.0, deadline - time.monotonic()))
+        except subprocess.TimeoutExpired:
+            log.warning("%s did not stop within %.1f s of SIGTERM; killing it", child.name, timeout_s)
+        child.signal_group(signal.SIGKILL)  # also whatever it started in its group
+        child.popen.wait()
+
+
+def wait_port(port: int, timeout_s: float, alive: Callable[[], bool]) -> bool:
+    """Wait until something accepts TCP connections on 127.0.0.1:``port``."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
+def accepted_flags(name: str) -> set[str]:
+    """The option strings process ``name``'s parser accepts."""
+    from layers.runtime.commands import node_parser
+
+    parser = node_parser(name)
+    return set(parser._option_string_actions)
+
+
+@dataclass
+class LaunchOptions:
+    """What to launch. ``flags`` are offered to every process that accepts them (``--scenario``...)."""
+
+    nodes: tuple[str, ...] | None = None
+    flags: dict[str, str] = field(default_factory=dict)
+    record: Path | None = None
+    restart: bool = False
+    minutes: float | None = None
+    namespace: str = "robot"
+    log_dir: Path | None = None
+    timeout_s: float | None = None
+    verbose: bool = False
+    progress: Callable[[str], None] | None = None
+
+
+class _Observer:
+    """Launch's view of the system, from its own client session (callbacks on Zenoh's threads)."""
+
+    def __init__(self) -> None:
+        self.sim_ns: int | None = None
+        self.sim_first_ns: int | None = None
+        self.decisions = 0
+        self.programs: collections.Counter[tuple[str, str]] = collections.Counter()
+        self.diagnostics: dict[str, Diagnostics] = {}
+        self.alive: set[str] = set()
+        self.alive_event = threading.Condition()
+
+    def attach(self, bus: ZenohBus) -> None:
+        bus.subscribe("clock", Clock, self._clock)
+        bus.subscribe("reasoner/decision", Decision, self._decision)
+        bus.subscribe("sequencer/executed", Executed, self._executed)
+        bus.subscribe("diagnostics/*", Diagnostics, self._diagnostics)
+        bus.watch_alive(self._alive)
+
+    def _clock(self, msg: Clock) -> None:
+        self.sim_ns = max(self.sim_ns or 0, msg.stamp_ns)
+        if self.sim_first_ns is None:
+            self.sim_first_ns = msg.stamp_ns
+
+    def _decision(self, msg: Decision) -> None:
+        self.decisions += 1
+
+    def _executed(self, msg: Executed) -> None:
+        self.programs[(msg.action, msg.outcome)] += 1
+
+    def _diagnostics(self, msg: Diagnostics) -> None:
+        self.diagnostics[msg.process] = msg
+
+    def _alive(self, name: str, alive: bool) -> None:
+        with self.alive_event:
+            (self.alive.add if alive else self.alive.discard)(name)
+            self.alive_event.notify_all()
+
+    def wait_alive(self, name: str, timeout_s: float, child: Child, stop: threading.Event) -> bool:
+        deadline = time.monotonic() + timeout_s
+        with self.alive_event:
+            while name not in self.alive:
+                if not child.running or time.monotonic() > deadline or stop.is_set():
+                    return False
+                self.alive_event.wait(0.1)
+        return True
+
+    @property
+    def sim_s(self) -> float:
+        return 0.0 if self.sim_ns is None else self.sim_ns / 1e9
+
+
+class Launch:
+    """One launch: :meth:`run` starts, supervises and stops everything, and returns the summary."""
+
+    def __init__(self, options: LaunchOptions) -> None:
+        self.options = options
+        self.skipped: dict[str, str] = {}
+        self.nodes = self._select_nodes()
+        self.primary = "sim" if "sim" in self.nodes else self.nodes[0]
+        self.log_dir = options.log_dir or Path(tempfile.mkdtemp(prefix="layers-launch-"))
+        self.log_dir.mkdir(parents=True, exist_ok=True)
+        self.port = free_port()
+        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.children: dict[str, Child] = {}
+        self.observer = _Observer()
+        self.stop = threading.Event()
+        self.reason = ""
+        self.events: list[str] = []
+        self.wall_s = 0.0
+
+    def _select_nodes(self) -> tuple[str, ...]:
+        if self.options.nodes:
+            for name in self.options.nodes:
+                registry.factory(name)  # NodeUnavailable with a clear message
+            nodes = list(self.options.nodes)
+        else:
+            nodes = []
+            for name in DEFAULT_NODES:
+                try:
+                    registry.factory(name)
+                except registry.NodeUnavailable as e:
+                    if name == "sim":
+                        raise
+                    self.skipped[name] = str(e)
+                else:
+                    nodes.append(name)
+        return tuple(n for n in nodes if n != "recorder")
+
+    def _argv(self, name: str) -> list[str]:
+        base = [sys.executable, "-m", "layers.cli"] + (["-v"] if self.options.verbose else [])
+        if name == "router":
+            return base + ["router", "--listen", self.endpoint]
+        argv = base + ["run", name]
+        accepted = accepted_flags(name)
+        flags = dict(self.options.flags)
+        if name == "recorder":
+            flags["--out"] = str(self.options.record)
+        for flag, value in flags.items():
+            if value is not None and flag in accepted:
+                argv += [flag, str(value)]
+        return argv + ["--connect", self.endpoint, "--namespace", self.options.namespace]
+
+    def _start(self, name: str, wait: bool = True) -> None:
+        child = self.children.get(name) or Child(name, self._argv(name), self.log_dir / f"{name}.log")
+        self.children[name] = child
+        child.start()
+        if wait:
+            self._wait_up(name)
+
+    def _wait_up(self, name: str) -> None:
+        child = self.children[name]
+        if name == "router":
+            ok = wait_port(self.port, 10.0, lambda: child.running and not self.stop.is_set())
+        else:
+            ok = self.observer.wait_alive(name, STARTUP_TIMEOUT_S, child, self.stop)
+        if self.stop.is_set():
+            raise LaunchError(f"interrupted while starting '{name}'")
+        if not ok:
+            code = child.poll()
+            what = f"exited with status {code}" if code is not None else "did not come up in time"
+            raise LaunchError(f"process '{name}' {what}; end of {child.log_path}:\n{child.tail()}")
+
+    def _report(self, text: str) -> None:
+        if self.options.progress is not None:
+            self.options.progress(text)
+
+    def _progress_line(self, t0: float) -> str:
+        o = self.observer
+        wall = time.monotonic() - t0
+        alive = sum(1 for c in self.children.values() if c.running)
+        goal = f" / {self.options.minutes * 60:.0f}" if self.options.minutes else ""
+        factor = f"x{o.sim_s / wall:.1f}" if wall > 0 and o.sim_ns else "x-"
+        return (f"  sim {o.sim_s:7.1f}{goal} s  {factor:>7}  decisions {o.decisions:4d}  "
+                f"programs {sum(o.programs.values()):4d}  processes {alive}/{len(self.children)}")
+
+    def _supervise(self, t0: float) -> None:
+        next_report = time.monotonic() + 1.0
+        goal_ns = None if self.options.minutes is None else int(self.options.minutes * 60e9)
+        while not self.stop.wait(0.1):
+            for name, child in list(self.children.items()):
+                code = child.poll()
+                if code is None or child.popen is None:
+                    continue
+                if name == self.primary:
+                    self.reason = f"{name} finished (status {code})"
+                    return
+                child.exit_codes.append(code)
+                child.popen = None
+                event = f"{name} exited with status {code} at {self.observer.sim_s:.1f} s simulated"
+                if self.options.restart and child.restarts < MAX_RESTARTS and name != "router":
+                    child.restarts += 1
+                    self.events.append(event + "; restarted")
+                    self._report(f"  {event}; restarting (see {child.log_path})")
+                    child.start()
+                else:
+                    self.events.append(event)
+                    self._report(f"  {event} (see {child.log_path})")
+                    if name == "router":
+                        self.reason = "the router died"
+                        return
+            if goal_ns is not None and self.observer.sim_ns is not None and self.observer.sim_ns >= goal_ns:
+                self.reason = f"simulated time reached {self.options.minutes:g} min"
+                primary = self.children.get(self.primary)
+                if primary is not None and primary.popen is not None:
+                    try:  # the simulator ends by itself at --minutes: let it
+                        primary.popen.wait(STOP_TIMEOUT_S)
+                    except subprocess.TimeoutExpired:
+                        pass
+                return
+            if self.options.timeout_s is not None and time.monotonic() - t0 > self.options.timeout_s:
+                self.reason = f"wall-time limit of {self.options.timeout_s:g} s"
+                return
+            if time.monotonic() >= next_report:
+                self._report(self._progress_line(t0))
+                next_report = time.monotonic() + 1.0
+        self.reason = self.reason or "interrupted"
+
+    def _stop_all(self) -> None:
+        others = [c for n, c in self.children.items() if n not in ("recorder", "router")]
+        stop_children(others)
+        stop_children([c for n, c in self.children.items() if n == "recorder"])
+        time.sleep(0.2)  # let the last diagnostics arrive
+
+    def run(self) -> dict:
+        """Start everything, supervise until the end, stop everything; the summary (a dict)."""
+        bus = None
+        t0 = time.monotonic()
+        try:
+            self._start("router")
+            bus = ZenohBus("launch", namespace=self.options.namespace, mode="client", connect=[self.endpoint])
+            self.observer.attach(bus)
+            first = (["recorder"] if self.options.record is not None else []) + \
+                [n for n in self.nodes if n != self.primary]
+            for name in first:  # in parallel: each loads its scenario (and policy) on its own
+                self._start(name, wait=False)
+            for name in first:
+                self._wait_up(name)
+            self._start(self.primary)
+            self._report(f"  all {len(self.children)} processes up after {time.monotonic() - t0:.1f} s; "
+                         f"logs in {self.log_dir}")
+            t0 = time.monotonic()
+            self._supervise(t0)
+            self.wall_s = time.monotonic() - t0
+            self._stop_all()
+        finally:
+            if not self.wall_s:
+                self.wall_s = time.monotonic() - t0
+            try:
+                stop_children([c for c in self.children.values() if c.name != "router"])
+            finally:
+                try:
+                    if bus is not None:
+                        bus.close()
+                finally:
+                    stop_children(list(self.children.values()))
+        return self.summary()
+
+    def summary(self) -> dict:
+        o = self.observer
+        sim_s = o.sim_s  # simulated time reached (the simulator starts at 0)
+        span_s = o.sim_s - (o.sim_first_ns or 0) / 1e9 if o.sim_ns is not None else 0.0
+        programs: dict[str, dict[str, int]] = {}
+        for (action, outcome), n in sorted(o.programs.items()):
+            programs.setdefault(action, {})[outcome] = n
+        processes = {}
+        for name, child in self.children.items():
+            codes = child.exit_codes + ([child.popen.returncode] if child.popen is not None else [])
+            d = o.diagnostics.get(name)
+            processes[name] = {
+                "pid": child.popen.pid if child.popen is not None else None,
+                "exit": codes[-1] if codes else None, "restarts": child.restarts, "log": str(child.log_path),
+                "received": _count(d.received) if d else None,
+                "published": _count(d.published) if d else None,
+                "rejected": sum(d.rejected.values()) if d else None,
+                "rejected_reasons": dict(d.rejected) if d else {},
+            }
+        return {
+            "nodes": list(self.nodes), "skipped": self.skipped, "ended": self.reason,
+            "simulated_s": sim_s, "simulated_min": round(sim_s / 60, 4), "wall_s": round(self.wall_s, 3),
+            "real_time_factor": round(span_s / self.wall_s, 3) if self.wall_s > 0 else None,
+            "decisions": o.decisions, "programs": programs, "programs_total": sum(o.programs.values()),
+            "processes": processes, "events": self.events,
+            "recording": str(self.options.record) if self.options.record else None,
+            "log_dir": str(self.log_dir), "endpoint": self.endpoint,
+        }
+
+
+def _count(per_key: dict[str, int]) -> int:
+    """Messages counted per key, leaving out the diagnostics themselves."""
+    return sum(n for key, n in per_key.items() if not key.startswith("diagnostics/"))
+
+
+def format_summary(s: dict) -> str:
+    """The summary for a person."""
+    rtf = f"x{s['real_time_factor']:.1f}" if s["real_time_factor"] else "-"
+    lines = [f"{s['simulated_min']:.2f} simulated minutes in {s['wall_s']:.1f} s wall ({rtf} real time); "
+             f"ended: {s['ended']}",
+             f"decisions: {s['decisions']}   programs run: {s['programs_total']}"]
+    for action, outcomes in s["programs"].items():
+        lines.append(f"  {action:24s} " + "  ".join(f"{k} {v}" for k, v in outcomes.items()))
+    lines.append("processes:")
+    for name, p in s["processes"].items():
+        counts = ("no diagnostics" if p["received"] is None else
+                  f"received {p['received']:7d}  published {p['published']:7d}  rejected {p['rejected']:5d}")
+        restarts = f"  restarts {p['restarts']}" if p["restarts"] else ""
+        lines.append(f"  {name:10s} exit {str(p['exit']):>4s}  {counts}{restarts}")
+        for reason, n in sorted(p["rejected_reasons"].items()):
+            lines.append(f"      rejected {n}: {reason}")
+    for name, why in s["skipped"].items():
+        lines.append(f"  {name:10s} skipped: {why}")
+    for event in s["events"]:
+        lines.append(f"  event: {event}")
+    if s["recording"]:
+        count = f" ({s['recording_messages']} messages)" if "recording_messages" in s else ""
+        lines.append(f"recording: {s['recording']}{count}")
+    lines.append(f"logs: {s['log_dir']}")
+    return "\n".join(lines)

@@ -1,0 +1,193 @@
+"""The ``replay`` process: republish a recording on a live bus, with its simulated timing.
+
+Message ``i`` (log time ``t_i``, simulated) is published at wall time
+``w_0 + (t_i - t_first) / rate`` (``rate`` = simulated seconds per wall second; ``None`` = as
+fast as possible, in order), where ``w_0`` moves forward by the time spent paused. The recorded
+clock is republished like any other key; a recording without a clock (or with ``clock``
+excluded) gets one: a :class:`~layers.transport.messages.Clock` at the log time of each message
+that is at least :data:`CLOCK_PERIOD_NS` after the previous one.
+
+``--start S`` skips the first S simulated seconds, ``--duration S`` stops S seconds later,
+``--remap FROM=TO`` renames relative keys starting with ``FROM`` (the result must be a key of
+the registry), ``--loop`` starts again at the end. The queryable ``{ns}/replay/control`` takes
+``status``, ``pause``, ``resume`` and ``step`` (play ``count`` messages while paused).
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import threading
+import time
+from pathlib import Path
+from typing import Sequence
+
+from layers.transport import keyexpr, registry
+from layers.transport.bus import Bus
+from layers.transport.messages import Clock, Control, ControlState
+from layers.transport.replay import read_recording
+
+log = logging.getLogger(__name__)
+
+CLOCK_PERIOD_NS = 50_000_000
+"""Period of the clock made up for recordings without one (20 Hz of simulated time)."""
+
+
+def parse_rate(text: str) -> float | None:
+    """``max`` -> None (as fast as possible); else a positive number."""
+    if text == "max":
+        return None
+    try:
+        rate = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"'{text}' is neither a number nor 'max'") from None
+    if not rate > 0:
+        raise argparse.ArgumentTypeError(f"{text}: expected a rate > 0 or 'max'")
+    return rate
+
+
+def parse_remap(text: str) -> tuple[str, str]:
+    source, sep, target = text.partition("=")
+    if not sep or not source or not target:
+        raise argparse.ArgumentTypeError(f"'{text}' is not of the form FROM=TO (relative keys)")
+    return source, target
+
+
+class ReplayNode:
+    """Publishes the selected messages of ``path`` on the bus it runs on."""
+
+    name = "replay"
+
+    def __init__(
+        self, path: str | Path, rate: float | None = 1.0, loop: bool = False, start_s: float = 0.0,
+        duration_s: float | None = None, include: Sequence[str] = ("**",), exclude: Sequence[str] = (),
+        remap: Sequence[tuple[str, str]] = (), paused: bool = False,
+    ) -> None:
+        self.path = Path(path)
+        self.rate = rate
+        self.loop = loop
+        self.namespace, rows = read_recording(self.path)
+        include = tuple(keyexpr.check(k) for k in (include or ("**",)))
+        exclude = tuple(keyexpr.check(k) for k in exclude)
+        self.remap = tuple(remap)
+        first = rows[0][0] if rows else 0
+        begin = first + int(start_s * 1e9)
+        end = None if duration_s is None else begin + int(duration_s * 1e9)
+        self.rows: list[tuple[int, str, bytes]] = []
+        for t, key, data in rows:
+            if t < begin or (end is not None and t > end):
+                continue
+            if not any(keyexpr.includes(p, key) for p in include) or any(keyexpr.includes(p, key) for p in exclude):
+                continue
+            self.rows.append((t, self._renamed(key), data))
+        self.make_clock = not any(key == "clock" for _, key, _ in self.rows)
+        self.played = 0
+        self.loops = 0
+        self._paused = paused
+        self._steps = 0
+        self._now_ns = 0
+        self._wake = threading.Event()
+
+    def _renamed(self, key: str) -> str:
+        for source, target in self.remap:
+            if key == source or key.startswith(source + "/"):
+                renamed = target + key[len(source):]
+                try:
+                    stream = registry.stream_for(renamed)
+                except (registry.UnknownKey, keyexpr.KeyExprError) as e:
+                    raise ValueError(f"--remap {source}={target}: '{key}' becomes '{renamed}': {e}") from None
+                if stream.kind is not registry.type_for(key):
+                    raise ValueError(f"--remap {source}={target}: '{renamed}' carries {stream.kind.__name__}, "
+                                     f"but '{key}' carries {registry.type_for(key).__name__}")
+                return renamed
+        return key
+
+    def _on_control(self, request: Control) -> ControlState:
+        if request.command == "pause":
+            self._paused = True
+        elif request.command == "resume":
+            self._paused = False
+        elif request.command == "step":
+            self._paused = True
+            self._steps += request.count
+        elif request.command == "split":
+            raise ValueError("'split' is a recorder command; replay takes status, pause, resume, step")
+        self._wake.set()
+        return self.state()
+
+    def state(self) -> ControlState:
+        return ControlState(
+            stamp_ns=self._now_ns, process=self.name,
+            state="paused" if self._paused else ("finished" if self.played >= len(self.rows) else "playing"),
+            detail={"path": str(self.path), "played": self.played, "total": len(self.rows),
+                    "loops": self.loops, "rate": self.rate or 0.0},
+        )
+
+    def run(self, bus: Bus, stop: threading.Event) -> None:
+        handle = bus.queryable("replay/control", Control, self._on_control)
+        try:
+            while not stop.is_set():
+                self._play_once(bus, stop)
+                if not self.loop or not self.rows:
+                    break
+                self.loops += 1
+        finally:
+            handle.close()
+
+    def _play_once(self, bus: Bus, stop: threading.Event) -> None:
+        if not self.rows:
+            return
+        t_first = self.rows[0][0]
+        wall0 = time.monotonic()
+        last_clock: int | None = None
+        for i, (t, key, data) in enumerate(self.rows):
+            if stop.is_set():
+                return
+            if self._paused:
+                paused_at = time.monotonic()
+                while self._paused and self._steps == 0 and not stop.is_set():
+                    self._wake.wait(0.05)
+                    self._wake.clear()
+                if stop.is_set():
+                    return
+                if self._steps:
+                    self._steps -= 1
+                else:
+                    wall0 += time.monotonic() - paused_at
+            elif self.rate is not None:
+                delay = wall0 + (t - t_first) / 1e9 / self.rate - time.monotonic()
+                if delay > 0 and stop.wait(delay):
+                    return
+            self._now_ns = t
+            if self.make_clock and (last_clock is None or t - last_clock >= CLOCK_PERIOD_NS):
+                bus.publish("clock", Clock(stamp_ns=t, rate=self.rate or 0.0))
+                last_clock = t
+            bus.publish_raw(key, data)
+            self.played = i + 1
+
+    def summary(self) -> str:
+        span = (self.rows[-1][0] - self.rows[0][0]) / 1e9 if self.rows else 0.0
+        return (f"replayed {self.played} of {len(self.rows)} messages ({span:.1f} s simulated) from {self.path}"
+                + (f", {self.loops} loops" if self.loops else ""))
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from layers.runtime.recorder import add_selection_arguments
+
+    parser.add_argument("file", metavar="FILE.mcap", help="a recording of layers' recorder")
+    parser.add_argument("--rate", type=parse_rate, default=1.0, metavar="R|max",
+                        help="simulated seconds per wall second, or 'max' (default 1)")
+    parser.add_argument("--loop", action="store_true", help="start again at the end")
+    parser.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S simulated seconds")
+    parser.add_argument("--duration", type=float, default=None, metavar="S", help="play S simulated seconds")
+    add_selection_arguments(parser)
+    parser.add_argument("--remap", type=parse_remap, action="append", default=[], metavar="FROM=TO",
+                        help="publish relative keys starting with FROM under TO instead (repeatable)")
+    parser.add_argument("--paused", action="store_true",
+                        help="start paused (resume or step through {ns}/replay/control)")
+
+
+def make_node(args: argparse.Namespace) -> ReplayNode:
+    return ReplayNode(args.file, rate=args.rate, loop=args.loop, start_s=args.start, duration_s=args.duration,
+                      include=args.include or ("**",), exclude=args.exclude or (), remap=args.remap,
+                      paused=args.paused)

@@ -1,0 +1,126 @@
+"""`layers launch` on a subset of processes (test-only nodes): summary, recording, restarts, cleanup."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from layers.transport.replay import recording_info
+from tests.conftest import REPO
+from tests.runtime.conftest import TEST_NODES
+
+
+def children_of(pid: int) -> list[int]:
+    """Processes started by launch ``pid`` (they carry LAYERS_PARENT_PID in their environment)."""
+    found = []
+    marker = f"LAYERS_PARENT_PID={pid}".encode()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if marker in (entry / "environ").read_bytes().split(b"\0"):
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found
+
+
+class Launched:
+    def __init__(self, args: list[str], tmp_path: Path) -> None:
+        self.err = tmp_path / "launch.err"
+        with open(self.err, "wb") as err:
+            self.popen = subprocess.Popen(
+                [sys.executable, "-m", "layers.cli", "launch", "none", *args, "--log-dir", str(tmp_path / "logs")],
+                cwd=REPO, stdout=subprocess.PIPE, stderr=err, start_new_session=True,
+                env={**os.environ, "LAYERS_NODES": TEST_NODES})
+
+    def finish(self, timeout_s: float = 60.0) -> tuple[int, str]:
+        out, _ = self.popen.communicate(timeout=timeout_s)
+        return self.popen.returncode, out.decode()
+
+    def kill(self) -> None:
+        for pid in children_of(self.popen.pid):
+            try:
+                os.killpg(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        try:
+            os.killpg(self.popen.pid, signal.SIGKILL)
+        except ProcessLookupError:
+            pass
+        self.popen.wait()
+
+
+@pytest.fixture
+def launch(tmp_path):
+    started: list[Launched] = []
+
+    def start(*args: str) -> Launched:
+        started.append(Launched(list(args), tmp_path))
+        return started[-1]
+
+    try:
+        yield start
+    finally:
+        for launched in started:
+            launched.kill()
+
+
+def test_launch_runs_records_and_summarises(launch, tmp_path):
+    out = tmp_path / "run.mcap"
+    run = launch("--nodes", "ticker", "--minutes", "0.05", "--rate", "5", "--record", str(out), "--json")
+    code, stdout = run.finish()
+    assert code == 0, run.err.read_text()
+    s = json.loads(stdout)
+    assert s["ended"] in ("simulated time reached 0.05 min", "ticker finished (status 0)")
+    assert s["simulated_s"] == pytest.approx(3.0) and s["simulated_min"] == 0.05  # the last clock: 3 s
+    assert s["decisions"] == 3 and s["programs"] == {"serve": {"succeeded": 3}}
+    assert {n: p["exit"] for n, p in s["processes"].items()} == {"router": 0, "recorder": 0, "ticker": 0}
+    assert s["processes"]["ticker"]["published"] == 66  # 60 clocks, 3 decisions, 3 executed
+    channels = {c.topic: c.messages for c in recording_info(out).channels}
+    assert channels["robot/clock"] == 60 and channels["robot/reasoner/decision"] == 3
+    for p in s["processes"].values():
+        with pytest.raises(ProcessLookupError):
+            os.kill(p["pid"], 0)
+
+
+def test_launch_restarts_a_process_that_dies(launch):
+    run = launch("--nodes", "ticker,crasher", "--restart", "--minutes", "0.05", "--rate", "2", "--json")
+    code, stdout = run.finish()
+    s = json.loads(stdout)
+    assert code == 1  # something died, even if restarted
+    assert s["processes"]["crasher"]["restarts"] >= 1
+    assert any(e.startswith("crasher exited with status 1") and e.endswith("restarted") for e in s["events"])
+
+
+def test_launch_stops_everything_on_sigint_and_dies_with_its_children(launch, tmp_path):
+    run = launch("--nodes", "ticker", "--minutes", "10", "--rate", "1")
+    deadline = time.monotonic() + 30
+    while "processes up" not in run.err.read_text() and time.monotonic() < deadline:
+        time.sleep(0.1)
+    kids = children_of(run.popen.pid)
+    assert len(kids) == 2  # router and ticker
+    os.kill(run.popen.pid, signal.SIGINT)
+    code, stdout = run.finish(30.0)
+    assert "ended: interrupted" in stdout
+    assert children_of(run.popen.pid) == []
+    second = launch("--nodes", "ticker", "--minutes", "10", "--rate", "1")
+    while "processes up" not in second.err.read_text() and time.monotonic() < deadline + 30:
+        time.sleep(0.1)
+    kids = children_of(second.popen.pid)
+    assert len(kids) == 2
+    second.popen.send_signal(signal.SIGKILL)  # launch dies without cleaning up: its children follow
+    second.popen.wait()
+    t0 = time.monotonic()
+    while any(Path(f"/proc/{k}").exists() and b"zombie" not in Path(f"/proc/{k}/status").read_bytes().lower()
+              for k in kids if Path(f"/proc/{k}").exists()) and time.monotonic() - t0 < 10:
+        time.sleep(0.1)
+    alive = [k for k in kids if Path(f"/proc/{k}").exists()
+             and b"zombie" not in Path(f"/proc/{k}/status").read_bytes().lower()]
+    assert alive == []

@@ -1,0 +1,119 @@
+"""`layers replay` over a real router: order, content and simulated timing."""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import pytest
+
+from layers.runtime.replay import ReplayNode
+from layers.transport import codec, messages as m
+from layers.transport.bus import MemoryBus
+from layers.transport.recorder import Recorder
+from layers.transport.zenoh_bus import wait_for
+
+STEP_NS = 50_000_000
+
+
+def make_recording(path, n: int = 21, with_clock: bool = True) -> list[tuple[str, bytes]]:
+    """``n`` clock ticks 50 ms apart (1 s of simulated time for 21), a skill status after each."""
+    rows = []
+    with Recorder(path) as rec:
+        for i in range(n):
+            t = i * STEP_NS
+            items = [("clock", codec.encode(m.Clock(stamp_ns=t)))] if with_clock else []
+            items.append(("control/skill/drive/status", codec.encode(
+                m.SkillStatus(stamp_ns=t, goal_id=f"g{i}", skill="drive", state="running"))))
+            for key, data in items:
+                rec.write(key, data, log_time_ns=t)
+                rows.append((key, data))
+    return rows
+
+
+def collect(client):
+    got: list[tuple[float, str, bytes]] = []
+    lock = threading.Lock()
+
+    def on(key: str, data: bytes) -> None:
+        with lock:
+            got.append((time.monotonic(), key, data))
+
+    client.subscribe_raw("control/**", on)
+    client.subscribe_raw("clock", on)
+    return got
+
+
+@pytest.mark.parametrize("rate", ["max", "2"])
+def test_replay_republishes_with_the_recorded_timing(spawn, router, client, tmp_path, rate):
+    path = tmp_path / "rec.mcap"
+    rows = make_recording(path)
+    got = collect(client)
+    proc = spawn("replay", str(path), "--rate", rate, "--connect", router)
+    assert proc.wait(30.0) == 0, proc.output
+    assert wait_for(lambda: len(got) >= len(rows), 5.0), (len(got), proc.output)
+    for key in ("clock", "control/skill/drive/status"):  # Zenoh keeps order per key (priorities differ)
+        assert [d for _, k, d in got if k == key] == [d for k, d in rows if k == key]
+    if rate != "max":
+        span = got[-1][0] - got[0][0]
+        assert span >= 1.0 / 2 * 0.95  # 1 s simulated at 2x: at least 0.5 s of wall time
+    assert "replayed 42 of 42 messages" in proc.output
+
+
+def test_replay_node_selects_remaps_and_makes_a_clock(tmp_path):
+    path = tmp_path / "noclock.mcap"
+    make_recording(path, n=5, with_clock=False)
+    node = ReplayNode(path, rate=None, start_s=0.1, remap=[("control/skill/drive", "control/skill/walk")])
+    bus = MemoryBus()
+    seen: list[tuple[str, int]] = []
+    bus.subscribe_raw("**", lambda k, d: seen.append((k, codec.decode(d, m.Clock if k == "clock" else m.SkillStatus).stamp_ns)))
+    node.run(bus.peer("replay"), threading.Event())
+    assert seen == [("clock", 100_000_000), ("control/skill/walk/status", 100_000_000),
+                    ("clock", 150_000_000), ("control/skill/walk/status", 150_000_000),
+                    ("clock", 200_000_000), ("control/skill/walk/status", 200_000_000)]
+    with pytest.raises(ValueError, match="carries Decision, but 'control/skill/drive/status' carries SkillStatus"):
+        ReplayNode(path, remap=[("control/skill/drive/status", "reasoner/decision")])
+
+
+def test_replay_control_pause_and_step(tmp_path):
+    path = tmp_path / "rec.mcap"
+    make_recording(path, n=3)
+    node = ReplayNode(path, rate=None, paused=True)
+    bus = MemoryBus()
+    seen: list[str] = []
+    bus.subscribe_raw("control/**", lambda k, d: seen.append(k))
+    stop = threading.Event()
+    thread = threading.Thread(target=node.run, args=(bus.peer("replay"), stop))
+    thread.start()
+    try:
+        assert wait_for(lambda: node.state().state == "paused", 2.0)
+        time.sleep(0.1)
+        assert node.played == 0
+        node._on_control(m.Control(stamp_ns=0, command="step", count=2))  # one clock, one status
+        assert wait_for(lambda: node.played == 2, 2.0)
+        assert seen == ["control/skill/drive/status"]
+        node._on_control(m.Control(stamp_ns=0, command="resume"))
+        thread.join(5.0)
+    finally:
+        stop.set()
+        thread.join(5.0)
+    assert node.played == 6 and node.state().state == "finished"
+
+
+def test_replay_control_over_zenoh(spawn, router, client, tmp_path):
+    path = tmp_path / "rec.mcap"
+    rows = make_recording(path, n=5)
+    got = collect(client)
+    proc = spawn("replay", str(path), "--rate", "max", "--paused", "--connect", router)
+    assert wait_for(lambda: "replay" in client.alive(), 15.0), proc.output
+
+    def control(command: str, count: int = 1) -> m.ControlState:
+        return client.query("replay/control", m.Control(stamp_ns=0, command=command, count=count), m.ControlState, 5.0)
+
+    assert control("status").state == "paused"
+    reply = control("step", 3)
+    assert wait_for(lambda: len(got) == 3, 5.0)
+    assert control("status").detail["played"] == 3 and reply.state == "paused"
+    control("resume")
+    assert proc.wait(15.0) == 0, proc.output
+    assert wait_for(lambda: len(got) == len(rows), 5.0)
