@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import signal
 import subprocess
@@ -60,14 +59,6 @@ def test_unknown_and_unwritten_processes_fail_with_one_line(capsys, monkeypatch)
     assert main(["run", "ghost"]) == 2
     assert capsys.readouterr().err == ("layers run: process 'ghost' is not available: "
                                        "tests.runtime.not_written is not installed/written yet\n")
-
-
-@pytest.mark.skipif(importlib.util.find_spec("layers.filter.node") is not None, reason="the filter node exists now")
-def test_run_filter_before_it_exists():
-    r = layers("run", "filter", "--scenario", "waiter")
-    assert r.returncode == 2
-    assert r.stderr.strip() == ("layers run: process 'filter' is not available: "
-                                "layers.filter.node is not installed/written yet")
 
 
 def test_router_is_refused_off_the_loopback_format(capsys):
