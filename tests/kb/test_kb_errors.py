@@ -112,9 +112,9 @@ def test_action_pattern_that_matches_nothing(waiter_copy):
 
 
 def test_region_with_min_above_max(waiter_copy):
-    root = waiter_copy("regions.toml", 'x = [3.2, 4.8]', 'x = [4.8, 3.2]')
-    expect(root, "regions.toml", line_of(root, "regions.toml", "x = [4.8, 3.2]"),
-           "[regions.cells.2.x] min 4.8 >= max 3.2: a region cell needs min < max")
+    root = waiter_copy("regions.toml", 'x = [2.8, 5.2], y = [3.6', 'x = [5.2, 2.8], y = [3.6')
+    expect(root, "regions.toml", line_of(root, "regions.toml", "x = [5.2, 2.8], y = [3.6"),
+           "[regions.cells.2.x] min 5.2 >= max 2.8: a region cell needs min < max")
 
 
 def test_toml_syntax_error_has_the_parser_line(waiter_copy):
