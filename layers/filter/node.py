@@ -138,20 +138,22 @@ def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = 
     return FilterNode(make(mode, ff, model, config))
 
 
+CONTROLLER_MODES = {"fpomdp": "fpomdp", "hpomdp": "fpomdp", "pomdp": "pomdp", "mdp": "mdp", "fsm": "fpomdp"}
+"""The belief each controller decides on (DESIGN.md, Controllers); the FSM branches on features."""
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The filter's flags. ``--mode`` is also spelt ``--filter-mode``: Zenoh's transport flags
-    have a ``--mode`` of their own, and when they are on ``parser`` already only
-    ``--filter-mode`` is added."""
+    """The filter's flags: ``--controller`` as every process of a run has it, and an override."""
     try:
         parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
     except argparse.ArgumentError:
         pass  # the runtime's common flags already have it
-    help_ = ("belief of the controller: fused feature filters (fpomdp), classic Bayes update with the kb "
-             "model (pomdp), or its most likely state (mdp); default: %(default)s")
-    try:
-        parser.add_argument("--mode", "--filter-mode", dest="filter_mode", choices=MODES, default="fpomdp", help=help_)
-    except argparse.ArgumentError:
-        parser.add_argument("--filter-mode", dest="filter_mode", choices=MODES, default="fpomdp", help=help_)
+    parser.add_argument("--controller", choices=tuple(CONTROLLER_MODES), default="fpomdp",
+                        help="the run's controller (DESIGN.md, Controllers), which picks the filter mode: "
+                             + ", ".join(f"{c} -> {m}" for c, m in CONTROLLER_MODES.items()) + " (default: %(default)s)")
+    parser.add_argument("--filter-mode", dest="filter_mode", choices=MODES, default=None,
+                        help="override the mode: fused feature filters (fpomdp), classic Bayes update with the "
+                             "kb model (pomdp), or its most likely state (mdp)")
     g = parser.add_argument_group("filter time (simulated)")
     g.add_argument("--stale-after-s", type=float, default=1.0,
                    help="a feature whose sensor is silent this long is reported stale (default: %(default)s)")
@@ -163,4 +165,5 @@ def make_node(args: argparse.Namespace) -> Node:
     """The filter node from the flags of :func:`add_arguments`."""
     config = TimeConfig(stale_after_ns=int(round(getattr(args, "stale_after_s", 1.0) * 1e9)),
                         location_diffusion_m2_per_s=getattr(args, "location_diffusion", 0.05))
-    return build_node(args.scenario, getattr(args, "filter_mode", "fpomdp"), config)
+    mode = getattr(args, "filter_mode", None) or CONTROLLER_MODES[getattr(args, "controller", "fpomdp")]
+    return build_node(args.scenario, mode, config)

@@ -228,6 +228,9 @@ class Launch:
         else:
             nodes = []
             for name in DEFAULT_NODES:
+                if name == "reasoner" and self.options.flags.get("--controller") == "fsm":
+                    self.skipped[name] = "the fsm controller decides without a reasoner"
+                    continue
                 try:
                     registry.factory(name)
                 except registry.NodeUnavailable as e:

@@ -197,27 +197,30 @@ def test_close_unsubscribes():
     assert len(beliefs) == 1
 
 
-def test_arguments_and_make_node():
+def test_the_controller_picks_the_mode_and_filter_mode_overrides_it():
+    from layers.filter.modes import FpomdpMode, PomdpMode
+
     parser = argparse.ArgumentParser()
     filter_node.add_arguments(parser)
-    args = parser.parse_args(["--scenario", "waiter", "--mode", "mdp", "--stale-after-s", "2.5"])
+    args = parser.parse_args(["--scenario", "waiter", "--controller", "mdp", "--stale-after-s", "2.5"])
     node = filter_node.make_node(args)
     assert isinstance(node, filter_node.FilterNode) and node.name == "filter"
     assert type(node.mode) is MdpMode
     assert node.mode.tracker.config.stale_after_ns == 2_500_000_000
+    assert type(filter_node.make_node(parser.parse_args(["--controller", "fsm"])).mode) is FpomdpMode
+    assert type(filter_node.make_node(parser.parse_args(["--controller", "fpomdp", "--filter-mode", "pomdp"])).mode) is PomdpMode
     with pytest.raises(SystemExit):
-        parser.parse_args(["--mode", "fsm"])
+        parser.parse_args(["--filter-mode", "fsm"])
 
 
 def test_arguments_beside_the_transport_flags():
-    """Zenoh's transport flags have a --mode of their own: the filter's is then --filter-mode."""
     from layers.transport.zenoh_bus import add_arguments as transport_arguments
 
     parser = argparse.ArgumentParser()
     transport_arguments(parser)
     filter_node.add_arguments(parser)
-    args = parser.parse_args(["--mode", "client", "--filter-mode", "pomdp"])
-    assert (args.mode, args.filter_mode) == ("client", "pomdp")
+    args = parser.parse_args(["--mode", "client", "--controller", "pomdp"])
+    assert (args.mode, args.controller) == ("client", "pomdp")
 
 
 def test_an_unknown_scenario_is_named():
