@@ -189,9 +189,13 @@ class SimNode(Driver):
         self.bus.publish("control/localization", Localization(
             stamp_ns=m.stamp_ns, x_m=x, y_m=y, yaw_rad=yaw,
             covariance=tuple(tuple(float(v) for v in row) for row in cov)))
-        f, tq = m.wrench[:3], m.wrench[3:]
+        # the sensor measures in its own frame; published in gravity-aligned axes at the wrist
+        # (frame "wrist_gravity"), so that a consumer reads the load off -fz whatever the arm's pose
+        _, R = self.world.hand_pose()
+        f, tq = R @ m.wrench[:3], R @ m.wrench[3:]
         self.bus.publish("control/force_torque", ForceTorque(
-            stamp_ns=m.stamp_ns, force_n=tuple(float(v) for v in f), torque_nm=tuple(float(v) for v in tq)))
+            stamp_ns=m.stamp_ns, force_n=tuple(float(v) for v in f), torque_nm=tuple(float(v) for v in tq),
+            frame="wrist_gravity"))
 
     def _publish_truth(self, m: Measurements) -> None:
         tr, now, pub = m.truth, m.stamp_ns, self.bus.publish

@@ -94,8 +94,12 @@ class FilterNode(Node):
         self._guard("control/activity", lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs))
 
     def _on_force_torque(self, m: ForceTorque) -> None:
-        self._guard("control/force_torque",
-                    lambda: self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm)))
+        def apply() -> None:
+            if m.frame != GRAVITY_FRAME:  # the holding filter reads the load off -fz
+                raise Rejected("wrench frame", f"frame '{m.frame}', expected '{GRAVITY_FRAME}' (z up)")
+            self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm))
+
+        self._guard("control/force_torque", apply)
 
     def _on_executed(self, m: Executed) -> None:
         self._guard("sequencer/executed", lambda: self.mode.on_executed(m.action, m.outcome, m.start_ns, m.end_ns))
@@ -137,6 +141,9 @@ def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = 
     model = kb.compile_model(sc)[0] if mode in ("pomdp", "mdp") else None
     return FilterNode(make(mode, ff, model, config))
 
+
+GRAVITY_FRAME = "wrist_gravity"
+"""The wrench axes the holding filter needs: the map's, z up (see messages.ForceTorque)."""
 
 CONTROLLER_MODES = {"fpomdp": "fpomdp", "hpomdp": "fpomdp", "pomdp": "pomdp", "mdp": "mdp", "fsm": "fpomdp"}
 """The belief each controller decides on (DESIGN.md, Controllers); the FSM branches on features."""

@@ -200,7 +200,10 @@ class Activity(Message, frozen=True):
 
 
 class ForceTorque(Message, frozen=True):
-    """A wrench at the wrist: force (x, y, z) in newtons, torque (x, y, z) in newton metres."""
+    """A wrench at the wrist: force (x, y, z) in newtons, torque (x, y, z) in newton metres.
+
+    ``frame`` names the axes: ``wrist`` (the sensor's own) or ``wrist_gravity`` (the map's
+    axes, z up, at the wrist: a held load of mass m reads f_z = -m g)."""
 
     force_n: tuple[float, float, float]
     torque_nm: tuple[float, float, float]

@@ -47,7 +47,7 @@ class World:
                                                           probs=(activity[1], 1.0 - activity[1])))
         if load_n is not None:
             self.bus.publish("control/force_torque", ForceTorque(stamp_ns=ns, force_n=(0.0, 0.0, -load_n),
-                                                                 torque_nm=(0.0, 0.0, 0.0)))
+                                                                 torque_nm=(0.0, 0.0, 0.0), frame="wrist_gravity"))
 
     def clock(self, t: int) -> None:
         self.bus.publish("clock", Clock(stamp_ns=t * TICK))
@@ -226,3 +226,14 @@ def test_arguments_beside_the_transport_flags():
 def test_an_unknown_scenario_is_named():
     with pytest.raises(ValueError, match="no such scenario directory"):
         filter_node.build_node("nowhere")
+
+
+def test_a_wrench_in_the_sensor_frame_is_rejected_not_misread():
+    from layers.transport.bus import MemoryBus
+
+    bus = MemoryBus()
+    node = filter_node.build_node("waiter")
+    node.start(bus.peer("filter"))
+    sim = bus.peer("sim")
+    sim.publish("control/force_torque", ForceTorque(stamp_ns=0, force_n=(0.0, 0.0, -2.0), torque_nm=(0.0, 0.0, 0.0)))
+    assert node.bus.diagnostics.rejected == {"control/force_torque: wrench frame": 1}
