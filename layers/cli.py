@@ -59,8 +59,10 @@ def load_model(path: str):
     return cassandra.read(p)
 
 
-def _write_policy(policy, path: str, model) -> None:
+def _write_policy(policy, path: str, model, lower: float | None = None, upper: float | None = None) -> None:
     from layers.pomdp import policy_file
+    from layers.pomdp.model import fingerprint
+    from layers.pomdp.policy import AlphaPolicy
 
     if path.endswith(".policy"):
         if policy.meta.get("execution") == "most-likely-state":
@@ -68,7 +70,9 @@ def _write_policy(policy, path: str, model) -> None:
                            ".policy format cannot record; write it in our format instead (e.g. policy.npz)")
         policy_file.write_sarsop(policy, path, model_name=model.name)
     else:
-        policy_file.save(policy, path, model=model)
+        # the model's fingerprint lets the reasoner take this file as the policy of that model
+        meta = {**policy.meta, "fingerprint": fingerprint(model), "lower": lower, "upper": upper}
+        policy_file.save(AlphaPolicy(policy.vectors, policy.actions, meta), path, model=model)
 
 
 # solve -----------------------------------------------------------------------------------
@@ -111,7 +115,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     result = solvers.solve(model, args.solver, lim)
     elapsed = time.perf_counter() - t1
     if args.out:
-        _write_policy(result.policy, args.out, model)
+        _write_policy(result.policy, args.out, model, result.lower, result.upper)
     summary = {
         "model": args.model,
         "solver": args.solver,
