@@ -9,12 +9,17 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 import time
 from pathlib import Path
 from typing import Sequence
 
-import numpy as np
+# One BLAS thread: the solvers multiply many small matrices, which threaded OpenBLAS made a
+# hundred times slower on a loaded two-core machine (12 ms instead of 60 us). Set before numpy.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
 
 log = logging.getLogger("layers")
 
@@ -110,7 +115,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if model.discount >= 1.0 and args.horizon is None:
         raise CliError(f"{args.model}: discount is 1, so no infinite-horizon value exists; "
                        "give --horizon H to solve for H steps")
-    lim = solvers.Limits(args.time_limit, args.precision, args.horizon, _Progress(not args.json))
+    precision = args.precision if args.precision is not None else solvers.default_precision(args.solver)
+    lim = solvers.Limits(args.time_limit, precision, args.horizon, _Progress(not args.json))
     t1 = time.perf_counter()
     result = solvers.solve(model, args.solver, lim)
     elapsed = time.perf_counter() - t1
@@ -225,7 +231,9 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file or a kb scenario directory")
     s.add_argument("--solver", required=True, metavar="NAME", help=f"one of: {', '.join(solvers.SOLVERS)}")
     s.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="stop after SEC seconds")
-    s.add_argument("--precision", type=float, default=1e-6, metavar="EPS", help="convergence precision (default 1e-6)")
+    s.add_argument("--precision", type=float, default=None, metavar="EPS",
+                   help="stop when upper - lower at the initial belief is below EPS (default: 1e-6 for the "
+                        "value-iteration solvers qmdp, mdp, fib, blind; 1e-3 for the others)")
     s.add_argument("--horizon", type=_positive_int, default=None, metavar="H",
                    help="a finite horizon of H steps: the H-step problem for 'exact'; for the "
                         "value-iteration solvers, the step count of an undiscounted model (required there)")

@@ -12,7 +12,7 @@ from typing import Callable
 
 import numpy as np
 
-from layers.pomdp import bounds, exact, mdp
+from layers.pomdp import bounds, exact, hsvi, mdp, pbvi, perseus, sarsop
 from layers.pomdp.model import ModelError, Pomdp, suggest
 from layers.pomdp.policy import AlphaPolicy
 
@@ -29,6 +29,7 @@ class Limits:
     precision: float = 1e-6
     horizon: int | None = None
     progress: Progress | None = None
+    seed: int = 0
 
     def kwargs(self, with_progress: bool = True) -> dict:
         """Keyword arguments of the value-iteration solvers (mdp, qmdp, fib, blind)."""
@@ -96,13 +97,39 @@ def _exact(m: Pomdp, lim: Limits) -> Solved:
     return Solved(s.policy, s.lower, s.upper)
 
 
+def _point_based(module):
+    """A point-based solver (seeded: the same seed gives the same policy)."""
+
+    def run(m: Pomdp, lim: Limits) -> Solved:
+        if lim.horizon is not None:
+            raise ModelError(f"--horizon: solver '{module.__name__.rsplit('.', 1)[-1]}' solves the discounted "
+                             "infinite-horizon problem; use --solver exact for an H-step value")
+        s = module.solve(m, time_limit_s=lim.time_limit_s, precision=lim.precision,
+                         rng=np.random.default_rng(lim.seed), progress=lim.progress)
+        return Solved(s.policy, s.lower, s.upper)
+
+    return run
+
+
 SOLVERS: dict[str, tuple[Callable[[Pomdp, Limits], Solved], str]] = {
     "qmdp": (_qmdp, "QMDP: MDP Q-values read as alpha vectors (an upper bound)"),
     "mdp": (_mdp, "MDP value iteration, executed on the most likely state"),
     "fib": (_fib, "fast informed bound (Hauskrecht 2000; an upper bound tighter than QMDP)"),
     "blind": (_blind, "blind policies: one action forever (a lower bound)"),
+    "pbvi": (_point_based(pbvi), "point-based value iteration (Pineau, Gordon, Thrun 2003)"),
+    "perseus": (_point_based(perseus), "randomised point-based backups (Spaan, Vlassis 2005)"),
+    "hsvi": (_point_based(hsvi), "heuristic search value iteration, HSVI2 (Smith, Simmons 2005)"),
+    "sarsop": (_point_based(sarsop), "optimally reachable belief sampling, SARSOP (Kurniawati, Hsu, Lee 2008)"),
     "exact": (_exact, "incremental pruning (Cassandra, Littman, Zhang 1997), exact; --horizon H for H steps"),
 }
+
+
+VALUE_ITERATION = ("qmdp", "mdp", "fib", "blind")
+
+
+def default_precision(solver: str) -> float:
+    """1e-6 for the value-iteration bounds (cheap to converge); 1e-3 for the search-based solvers."""
+    return 1e-6 if solver in VALUE_ITERATION else 1e-3
 
 
 def solve(m: Pomdp, solver: str, lim: Limits) -> Solved:

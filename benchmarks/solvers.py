@@ -1,0 +1,138 @@
+"""Point-based solvers against SARSOP's published figures (printed, not asserted).
+
+    python benchmarks/solvers.py [--solvers hsvi,sarsop] [--problems Hallway,RockSample_4_4]
+                                 [--limits 1,10,60] [--runs 1000] [--horizon 100] [--seed 0] [--json]
+
+For each problem of /work/shared/pomdp-benchmarks/ (``--problems`` picks by file stem, e.g.
+``tiger.95``), each solver and each time limit: the lower and upper bounds at b_0, the number
+of vectors and beliefs, the wall time, and the mean discounted reward of the policy over
+``--runs`` simulated runs of ``--horizon`` steps with its 95% half-width (as REFERENCE.md's
+``pomdpsim`` column: 1,000 runs of 100 steps). The reference columns are SARSOP's lower bound
+at the same time limit and at 60 s (REFERENCE.md); ``gap60`` is (SARSOP LB@60 s − ours) / |SARSOP LB@60 s|,
+the figure the issue's target (≤ 1 %, RockSample_7_8 ≤ 3 % at 300 s) is about.
+
+BLAS runs single-threaded (set below before numpy loads): the backups multiply small matrices,
+for which OpenBLAS's threads cost more than they give on a shared 2-core machine.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import json  # noqa: E402
+import re  # noqa: E402
+import sys  # noqa: E402
+from pathlib import Path  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from layers.pomdp import cassandra, hsvi, pbvi, perseus, sarsop  # noqa: E402
+from layers.pomdp.simulate import evaluate  # noqa: E402
+
+BENCHMARKS = Path(__file__).resolve().parents[1].parent / "shared" / "pomdp-benchmarks"
+PROBLEMS = ["tiger.95.POMDP", "4x3.95.POMDP", "cheese.95.POMDP", "shuttle.95.POMDP", "network.pomdp",
+            "Hallway.pomdp", "Hallway2.pomdp", "TagAvoid.pomdp", "RockSample_4_4.pomdp", "RockSample_5_5.pomdp",
+            "RockSample_5_7.pomdp", "RockSample_7_8.pomdp"]
+SOLVERS = {"pbvi": pbvi, "perseus": perseus, "hsvi": hsvi, "sarsop": sarsop}
+
+
+def reference(path: Path) -> dict[str, dict]:
+    """SARSOP's figures from REFERENCE.md: {file: {1: lb, 10: lb, 60: lb, "ub": ub, "sim": text}}."""
+    out: dict[str, dict] = {}
+    if not path.is_file():
+        return out
+    number = re.compile(r"-?\d+(\.\d+)?")
+    for line in path.read_text().splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 9 or not cells[0].lower().endswith("pomdp"):
+            continue
+        first = number.match(cells[4])
+        lb = {t: (float(number.match(c).group()) if number.match(c) else None) for t, c in zip((1, 10, 60), cells[4:7])}
+        if "conv." in cells[4] and first:  # converged within the first second: the same at every limit
+            lb = {t: float(first.group()) for t in (1, 10, 60)}
+        ub = number.match(cells[7])
+        out[cells[0]] = {**lb, "ub": float(ub.group()) if ub else None, "sim": cells[8]}
+    return out
+
+
+def pick(names: str | None, choices: list[str], kind: str) -> list[str]:
+    if not names:
+        return choices
+    picked = []
+    for n in names.split(","):
+        hit = [c for c in choices if c == n or c.rsplit(".", 1)[0] == n]
+        if not hit:
+            sys.exit(f"unknown {kind} '{n}'; expected one of {', '.join(c.rsplit('.', 1)[0] for c in choices)}")
+        picked += hit
+    return picked
+
+
+def run_one(m, name: str, limit: float, args) -> dict:
+    s = SOLVERS[name].solve(m, time_limit_s=limit, precision=args.precision, rng=np.random.default_rng(args.seed))
+    ev = evaluate(m, s.policy, runs=args.runs, horizon=args.horizon, rng=np.random.default_rng(args.seed + 1))
+    meta = s.policy.meta
+    return {"solver": name, "limit_s": limit, "lower": s.lower, "upper": s.upper, "vectors": len(s.policy),
+            "beliefs": meta["beliefs"], "iterations": meta["iterations"], "time_s": meta["time"],
+            "eval_mean": ev.mean, "eval_ci95": ev.ci95}
+
+
+def main(argv: list[str] | None = None) -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--solvers", help=f"comma-separated, of {', '.join(SOLVERS)} (default all)")
+    ap.add_argument("--problems", help="comma-separated file stems (default: the twelve of the issue)")
+    ap.add_argument("--limits", default="1,10,60", help="comma-separated time limits in seconds")
+    ap.add_argument("--precision", type=float, default=1e-3)
+    ap.add_argument("--runs", type=int, default=1000)
+    ap.add_argument("--horizon", type=int, default=100)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--dir", type=Path, default=BENCHMARKS)
+    ap.add_argument("--json", action="store_true", help="print one JSON object instead of the table")
+    args = ap.parse_args(argv)
+    if not args.dir.is_dir():
+        sys.exit(f"benchmarks not found at {args.dir}")
+    ref = reference(args.dir / "REFERENCE.md")
+    solvers = pick(args.solvers, list(SOLVERS), "solver")
+    problems = pick(args.problems, PROBLEMS, "problem")
+    limits = [float(x) for x in args.limits.split(",")]
+    rows = []
+    head = (f"{'problem':<22} {'solver':<8} {'limit':>5} {'lower':>10} {'upper':>10} {'vectors':>7} {'beliefs':>7} "
+            f"{'time':>6} {'evaluated':>18} {'SARSOP LB@t':>11} {'LB@60':>9} {'gap60':>7}")
+    if not args.json:
+        print(head)
+        print("-" * len(head))
+    for file in problems:
+        m = cassandra.read(args.dir / file)
+        r = ref.get(file, {})
+        for name in solvers:
+            for limit in limits:
+                row = {"problem": file, **run_one(m, name, limit, args)}
+                lb_t = r.get(int(limit)) if float(limit).is_integer() else None
+                lb60 = r.get(60)
+                row["sarsop_lb_t"], row["sarsop_lb_60"] = lb_t, lb60
+                row["gap60"] = None if lb60 is None else (lb60 - row["lower"]) / max(abs(lb60), 1e-12)
+                rows.append(row)
+                if not args.json:
+                    up = "-" if row["upper"] is None else f"{row['upper']:.5g}"
+                    print(f"{file:<22} {name:<8} {limit:>5g} {row['lower']:>10.5g} {up:>10} {row['vectors']:>7} "
+                          f"{row['beliefs']:>7} {row['time_s']:>6.1f} {row['eval_mean']:>9.4g} ± {row['eval_ci95']:<6.3g} "
+                          f"{'-' if lb_t is None else f'{lb_t:.6g}':>11} {'-' if lb60 is None else f'{lb60:.6g}':>9} "
+                          f"{'-' if row['gap60'] is None else format(100 * row['gap60'], '.2f') + '%':>7}", flush=True)
+    if args.json:
+        print(json.dumps({"rows": rows}, indent=1))
+        return
+    print("\nbest of our solvers within each limit, against SARSOP's 60 s lower bound:")
+    for file in problems:
+        for limit in limits:
+            mine = [x for x in rows if x["problem"] == file and x["limit_s"] == limit]
+            best = max(mine, key=lambda x: x["lower"])
+            g = best["gap60"]
+            print(f"  {file:<22} {limit:>5g} s  {best['solver']:<8} {best['lower']:.6g}"
+                  + ("" if g is None else f"  ({100 * g:+.2f}% below SARSOP@60 s)"))
+
+
+if __name__ == "__main__":
+    main()
