@@ -11,6 +11,12 @@
   ``filter/features`` then ``filter/belief``, both stamped with the clock's ``stamp_ns`` (the
   simulator at ``--rate max`` waits for that belief before its next tick).
 
+Inputs are not applied as they arrive but at the tick their stamp falls in, in stamp order
+(:mod:`layers.filter.schedule`: a tick waits for the 20 Hz measurements stamped up to it;
+activity reports and executed actions count from the tick after their stamp), so the result
+does not depend on the order in which messages of different processes arrive, and a recording
+reproduces it (``layers replay FILE --check``).
+
 Payloads that do not decode are rejected by the transport before the callbacks. The node also
 rejects what decodes but makes no sense to the kb (an utterance or activity it does not know,
 a measurement that makes every state impossible, an action it does not know, a clock going
@@ -31,6 +37,7 @@ import numpy as np
 from layers import kb
 from layers.filter import features as features_mod
 from layers.filter.modes import MODES, Mode, Rejected, TimeConfig, make
+from layers.filter.schedule import Schedule, Tick
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, Speech,
@@ -52,6 +59,7 @@ class FilterNode(Node):
         self.bus: Bus | None = None
         self.stale: tuple[str, ...] = ()
         self.ticks = 0
+        self.schedule = Schedule()
         self._handles: list[Handle] = []
 
     # -- wiring -------------------------------------------------------------------------------
@@ -83,29 +91,53 @@ class FilterNode(Node):
             log.warning("rejected on '%s': %s", key, e)
 
     # -- callbacks ----------------------------------------------------------------------------
+    # Inputs are applied at the tick their stamp falls in, in stamp order, not on arrival
+    # (layers/filter/schedule.py): the result does not depend on the order in which messages of
+    # different processes arrive, so a recording reproduces it (``layers replay FILE --check``).
+    def _input(self, key: str, stamp_ns: int, apply) -> None:
+        self._run(self.schedule.add(key, stamp_ns, apply))
+
+    def _run(self, ticks: list[Tick]) -> None:
+        for tick in ticks:
+            for key, apply in tick.inputs:
+                self._guard(key, apply)
+            self._guard("clock", lambda: self._tick(tick.stamp_ns))
+
     def _on_localization(self, m: Localization) -> None:
-        self._guard("control/localization",
+        self._input("control/localization", m.stamp_ns,
                     lambda: self.mode.on_localization(m.stamp_ns, (m.x_m, m.y_m, m.yaw_rad), m.covariance))
 
     def _on_speech(self, m: Speech) -> None:
-        self._guard("control/speech", lambda: self.mode.on_speech(m.stamp_ns, m.utterances, m.probs))
+        self._input("control/speech", m.stamp_ns, lambda: self.mode.on_speech(m.stamp_ns, m.utterances, m.probs))
 
     def _on_activity(self, m: Activity) -> None:
-        self._guard("control/activity", lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs))
+        self._input("control/activity", m.stamp_ns,
+                    lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs))
 
     def _on_force_torque(self, m: ForceTorque) -> None:
-        def apply() -> None:
-            if m.frame != GRAVITY_FRAME:  # the holding filter reads the load off -fz
-                raise Rejected("wrench frame", f"frame '{m.frame}', expected '{GRAVITY_FRAME}' (z up)")
-            self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm))
+        def refuse() -> None:
+            raise Rejected("wrench frame", f"frame '{m.frame}', expected '{GRAVITY_FRAME}' (z up)")
 
-        self._guard("control/force_torque", apply)
+        if m.frame != GRAVITY_FRAME:  # the holding filter reads the load off -fz; refused on arrival
+            self._guard("control/force_torque", refuse)
+            self._input("control/force_torque", m.stamp_ns, lambda: None)  # delivered: no tick waits for it
+            return
+        self._input("control/force_torque", m.stamp_ns,
+                    lambda: self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm)))
 
     def _on_executed(self, m: Executed) -> None:
-        self._guard("sequencer/executed", lambda: self.mode.on_executed(m.action, m.outcome, m.start_ns, m.end_ns))
+        self._input("sequencer/executed", m.stamp_ns,
+                    lambda: self.mode.on_executed(m.action, m.outcome, m.start_ns, m.end_ns))
 
     def _on_clock(self, m: Clock) -> None:
-        self._guard("clock", lambda: self._tick(m.stamp_ns))
+        last = self.schedule.last_clock_ns
+        if last is not None and m.stamp_ns <= last:
+            if m.stamp_ns < last:  # an equal stamp is the latched clock seen again
+                e = Rejected("clock went backwards", f"{m.stamp_ns} < {last}")
+                self.bus.diagnostics.count_rejected("clock", e.reason, str(e))
+                log.warning("rejected on 'clock': %s", e)
+            return
+        self._run(self.schedule.clock(m.stamp_ns))
 
     def _tick(self, now_ns: int) -> None:
         report, b = self.mode.tick(now_ns)

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import difflib
 import json
 import logging
 import os
@@ -39,6 +40,7 @@ EPILOG_REPLAY = """examples:
   layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447
   layers replay run.mcap --rate max --include 'control/**' --include clock
   layers replay run.mcap --remap filter/belief=filter/belief --start 30 --duration 60 --loop
+  layers replay run.mcap --check --scenario waiter --controller fpomdp   (offline; exit 1 on a divergence)
 """
 EPILOG_INFO = """example:
   layers info recordings/demo-20260101-120000.mcap --json
@@ -256,11 +258,57 @@ def cmd_record(args: argparse.Namespace) -> int:
     return run_node("recorder", argv + ["--namespace", args.namespace], args.verbose)
 
 
+def _decider(controller):
+    """``decide(states, probs) -> (action, value)`` of a reasoner's controller."""
+    def decide(states, probs):
+        choice = controller.decide(states, probs)
+        return choice.name, choice.value
+
+    return decide
+
+
+def cmd_check(args: argparse.Namespace) -> int:
+    """``layers replay FILE --check``: the filter and the reasoner recomputed offline and compared
+    (:mod:`layers.runtime.check`); 0 when the recording is reproduced, 1 at the first divergence.
+    A recording does not say which scenario, filter mode and controller made it: the flags do."""
+    from layers.filter import node as filter_node
+    from layers.reasoner import node as reasoner_node
+    from layers.reasoner.controller import ControllerError
+    from layers.runtime import check
+    from layers.transport.replay import RecordingError, read_recording
+
+    try:
+        namespace, rows = read_recording(args.file)
+    except RecordingError as e:
+        raise _cli_error(str(e)) from None
+    if args.controller not in filter_node.CONTROLLER_MODES:
+        close = difflib.get_close_matches(args.controller, list(filter_node.CONTROLLER_MODES), n=1)
+        hint = f"; did you mean '{close[0]}'?" if close else ""
+        raise _cli_error(f"--check: unknown controller '{args.controller}'{hint} (expected one of "
+                         f"{', '.join(filter_node.CONTROLLER_MODES)})")
+    mode = args.filter_mode or filter_node.CONTROLLER_MODES[args.controller]
+    decide, policy = None, "no reasoner (fsm)"
+    try:
+        node = filter_node.build_node(args.scenario, mode)
+        if args.controller != "fsm":
+            reasoner = reasoner_node.build(args.scenario, args.controller, policy=args.policy)
+            policy = f"policy from {reasoner.loaded.source} (fingerprint {reasoner.loaded.fingerprint[:16]})"
+            decide = _decider(reasoner.controller)
+    except (ControllerError, FileNotFoundError, ValueError) as e:
+        raise _cli_error(f"--check: {e}") from None
+    result = check.check(rows, namespace, node, decide)
+    print(f"{args.file}: scenario '{args.scenario}', filter mode {mode}, controller {args.controller}, {policy}")
+    print(result.format())
+    return 0 if result.ok else 1
+
+
 def cmd_replay(args: argparse.Namespace) -> int:
     from layers.runtime import replay
     from layers.transport import process, zenoh_bus
     from layers.transport.replay import RecordingError
 
+    if getattr(args, "check", False):
+        return cmd_check(args)
     try:
         node = replay.make_node(args)
     except RecordingError as e:
@@ -355,6 +403,18 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         formatter_class=RAW, description="Publish the messages of FILE.mcap on the bus at "
                         "--rate, with the clock; pause/resume/step through {ns}/replay/control.")
     add_replay_arguments(rp)
+    ck = rp.add_argument_group("--check (offline: no bus)")
+    ck.add_argument("--check", action="store_true",
+                    help="recompute the filter's features and beliefs from the recorded measurements and executed "
+                         "actions, and each decision from its recorded belief; exit 0 if all agree within 1e-9, "
+                         "else print the first divergence and exit 1")
+    ck.add_argument("--scenario", default="waiter", help="scenario of the recording (default: %(default)s)")
+    ck.add_argument("--controller", default="fpomdp", help="controller of the recording's reasoner "
+                    "(default: %(default)s)")
+    ck.add_argument("--filter-mode", default=None, choices=("fpomdp", "pomdp", "mdp"),
+                    help="mode of the recording's filter, if it was overridden (default: the controller's)")
+    ck.add_argument("--policy", default=None, metavar="FILE",
+                    help="the reasoner's --policy file, if it had one (default: its cache/kb lookup)")
     zenoh_bus.add_arguments(rp)
     rp.set_defaults(namespace=None, func=cmd_replay)
 

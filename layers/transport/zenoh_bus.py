@@ -443,25 +443,30 @@ class ZenohBus:
     # -- lifecycle ------------------------------------------------------------------------------------
 
     def close(self) -> None:
-        """Undeclare everything and close the session; idempotent."""
+        """Undeclare everything and close the session; idempotent.
+
+        Callbacks (which may publish) are kept out by the bus lock; a publisher that another
+        thread is using at this very moment refuses to be undeclared ("Already borrowed"), which
+        is harmless here because closing the session undeclares it anyway."""
         if self._closed:
             return
         self._closed = True
-        try:
-            for handle in reversed(self._handles):
-                try:
-                    handle.close()
-                except zenoh.ZError as e:
-                    log.debug("undeclare failed during close: %s", e)
-            for pub in self._publishers.values():
-                try:
-                    pub.undeclare()
-                except zenoh.ZError as e:
-                    log.debug("undeclare failed during close: %s", e)
-        finally:
-            self._handles.clear()
-            self._publishers.clear()
-            self.session.close()
+        with self._lock:
+            try:
+                for handle in reversed(self._handles):
+                    try:
+                        handle.close()
+                    except (zenoh.ZError, RuntimeError) as e:
+                        log.debug("undeclare failed during close: %s", e)
+                for pub in self._publishers.values():
+                    try:
+                        pub.undeclare()
+                    except (zenoh.ZError, RuntimeError) as e:
+                        log.debug("undeclare failed during close: %s", e)
+            finally:
+                self._handles.clear()
+                self._publishers.clear()
+                self.session.close()
 
 
 def add_arguments(parser, default_mode: Mode | None = None) -> None:
