@@ -13,7 +13,7 @@ import pytest
 
 from tests.integration.conftest import TICK_HZ, belief_rate_hz, check_schemas, launch, layers, stamps
 
-MINUTES = 0.25
+MINUTES = 1.0  # nobody comes in the first 15 s with this seed, and the robot waits (idle is no skill)
 
 
 @pytest.fixture(scope="module")
