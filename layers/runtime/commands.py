@@ -47,23 +47,6 @@ EPILOG_INFO = """example:
 """
 
 
-class _Stop:
-    """SIGINT/SIGTERM set an event while in the ``with`` block (then the old handlers return)."""
-
-    def __init__(self) -> None:
-        self.event = threading.Event()
-        self._old: dict[int, object] = {}
-
-    def __enter__(self) -> threading.Event:
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, lambda *_: self.event.set())
-        return self.event
-
-    def __exit__(self, *exc: object) -> None:
-        for sig, old in self._old.items():
-            signal.signal(sig, old)
-
-
 class CommandError(ValueError):
     """A problem the user can fix; ``layers`` prints it as one line and exits with status 2.
 
@@ -150,7 +133,8 @@ def cmd_router(args: argparse.Namespace) -> int:
     process.die_with_parent()
     process.configure_zenoh_log(bool(getattr(args, "verbose", False)))
     listen = args.listen or [zenoh_bus.DEFAULT_ENDPOINT]
-    with _Stop() as stop:
+    stop = threading.Event()
+    with process.Signals(stop):  # a router that cannot close within the deadline exits anyway
         try:
             zenoh_bus.run_router(listen, args.zenoh_config, stop)
         except zenoh_bus.ConfigError as e:
@@ -183,7 +167,11 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
     if not args.json:
         skipped = "".join(f"\n  skipped {n}: {why}" for n, why in runner.skipped.items())
         _progress(f"launching {', '.join(runner.nodes)} on {runner.endpoint}{skipped}")
-    with _Stop() as stop:
+    from layers.transport import process
+
+    stop = threading.Event()
+    # no exit deadline: launch itself takes its time to stop its children, SIGKILL after a grace
+    with process.Signals(stop, deadline_s=None):
         runner.stop = stop
         try:
             summary = runner.run()

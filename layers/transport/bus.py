@@ -340,7 +340,38 @@ class MemoryBroker:
             watcher(name, alive)
 
 
-class MemoryBus:
+class SessionBase:
+    """What every bus does the same way: its keys under the namespace, its handles, ``with``.
+
+    Subclasses set ``namespace``, ``process``, ``_closed`` and ``_handles`` and define ``close``.
+    """
+
+    namespace: str
+    process: str
+    _closed: bool
+    _handles: list[Handle]
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _full(self, key: str) -> str:
+        if self._closed:
+            raise RuntimeError(f"bus of process '{self.process}' is closed")
+        return registry.full_key(self.namespace, key)
+
+    def _rel(self, full: str) -> str:
+        return registry.relative_key(self.namespace, full)
+
+    def _keep(self, undeclare: Callable[[], None]) -> Handle:
+        handle = Handle(undeclare)
+        self._handles.append(handle)
+        return handle
+
+
+class MemoryBus(SessionBase):
     """A :class:`Bus` in one thread, deterministic, in simulated time.
 
     ``MemoryBus()`` makes its own :class:`MemoryBroker`; :meth:`peer` opens another session on
@@ -366,24 +397,6 @@ class MemoryBus:
         """Another session on the same broker and namespace, for process ``process``."""
         return MemoryBus(self.namespace, process, self.broker, self.strict)
 
-    def __enter__(self) -> "MemoryBus":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    def _full(self, key: str) -> str:
-        if self._closed:
-            raise RuntimeError(f"bus of process '{self.process}' is closed")
-        return registry.full_key(self.namespace, key)
-
-    def _rel(self, full: str) -> str:
-        return registry.relative_key(self.namespace, full)
-
-    def _keep(self, undeclare: Callable[[], None]) -> Handle:
-        handle = Handle(undeclare)
-        self._handles.append(handle)
-        return handle
 
     def publish(self, key: str, msg: Message) -> None:
         stream = check_publish(key, msg)

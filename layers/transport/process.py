@@ -68,6 +68,10 @@ def configure_zenoh_log(verbose: bool) -> None:
         zenoh.try_init_log_from_env()
 
 
+EXIT_DEADLINE_S = 3.0
+"""After SIGINT/SIGTERM, a process that has not exited by then exits at once (status 1)."""
+
+
 def die_with_parent() -> None:
     """If started by ``layers launch`` (:data:`PARENT_ENV`), get SIGTERM when it dies, even by
     SIGKILL (Linux ``prctl(PR_SET_PDEATHSIG)``; elsewhere nothing happens)."""
@@ -156,7 +160,7 @@ def _publish_diagnostics(bus: Bus) -> None:
         log.debug("diagnostics not published: %s", e)
 
 
-class _Signals:
+class Signals:
     """Context manager: SIGINT and SIGTERM set ``stop`` (main thread only).
 
     With ``restore`` the previous handlers come back on exit; without, the handlers stay, so a
@@ -164,16 +168,25 @@ class _Signals:
     by itself) does not kill it half-way through the interpreter's shutdown.
     """
 
-    def __init__(self, stop: threading.Event, restore: bool = True) -> None:
+    def __init__(self, stop: threading.Event, restore: bool = True,
+                 deadline_s: float | None = EXIT_DEADLINE_S) -> None:
         self.stop = stop
         self.restore = restore
+        self.deadline_s = deadline_s
         self._old: dict[int, object] = {}
+        self._deadline: threading.Timer | None = None
 
     def _handler(self, signum: int, _frame) -> None:
         log.info("received %s; stopping", signal.Signals(signum).name)
         self.stop.set()
+        if self._deadline is None and self.deadline_s is not None:
+            # a shutdown that hangs (a session closing while its router is already gone, as when
+            # launch is SIGKILLed with everything it started) must not outlive the signal for long
+            self._deadline = threading.Timer(self.deadline_s, os._exit, args=(1,))
+            self._deadline.daemon = True
+            self._deadline.start()
 
-    def __enter__(self) -> "_Signals":
+    def __enter__(self) -> "Signals":
         if threading.current_thread() is threading.main_thread():
             for sig in (signal.SIGINT, signal.SIGTERM):
                 self._old[sig] = signal.signal(sig, self._handler)
@@ -199,7 +212,7 @@ def run_process(node: Node, args, process: str | None = None, stop: threading.Ev
     die_with_parent()
     configure_zenoh_log(bool(getattr(args, "verbose", False)))
     stop = stop or threading.Event()
-    with _Signals(stop, restore_signals):
+    with Signals(stop, restore_signals):
         bus = zenoh_bus.open_bus(args, process)
         try:
             log.info("process '%s' running (namespace '%s')", process, bus.namespace)

@@ -46,7 +46,7 @@ import zenoh
 from layers.transport import codec, keyexpr, registry
 from layers.transport.bus import (
     DiagnosticCounters, Handle, QueryError, QueryFailed, QueryTimeout, answer_query, check_kind,
-    check_publish, decode_reply, receiver,
+    check_publish, decode_reply, receiver, SessionBase,
 )
 from layers.transport.messages import Message
 
@@ -178,7 +178,7 @@ def _sent_ns(sample: zenoh.Sample) -> int | None:
     return struct.unpack("<q", raw)[0] if len(raw) == 8 else None
 
 
-class ZenohBus:
+class ZenohBus(SessionBase):
     """A :class:`~layers.transport.bus.Bus` over one Zenoh session; use it as a context manager.
 
     ``ZenohBus(process="filter", mode="client", connect=["tcp/127.0.0.1:7447"])`` opens the
@@ -211,26 +211,6 @@ class ZenohBus:
                 f"(connect {where}): {str(e).split(' at ')[0].strip()}; is the router running (layers run router)?"
             ) from None
 
-    def __enter__(self) -> "ZenohBus":
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.close()
-
-    # -- keys ----------------------------------------------------------------------------------
-
-    def _full(self, key: str) -> str:
-        if self._closed:
-            raise RuntimeError(f"bus of process '{self.process}' is closed")
-        return registry.full_key(self.namespace, key)
-
-    def _rel(self, full: str) -> str:
-        return registry.relative_key(self.namespace, full)
-
-    def _keep(self, undeclare: Callable[[], None]) -> Handle:
-        handle = Handle(undeclare)
-        self._handles.append(handle)
-        return handle
 
     # -- publish / subscribe ----------------------------------------------------------------------
 

@@ -21,7 +21,7 @@ from mcap.reader import make_reader
 from layers.transport import codec, keyexpr, registry
 from layers.transport.replay import read_recording
 from tests.conftest import REPO
-from tests.runtime.conftest import client, router, spawn  # noqa: F401  (fixtures used here)
+from tests.runtime.conftest import children_of, client, router, spawn  # noqa: F401  (fixtures used here)
 
 REFERENCE = REPO / "recordings" / "reference-waiter.mcap"
 TICK_HZ = 20.0
@@ -54,18 +54,6 @@ def assert_gone(pgids, timeout_s: float = 5.0) -> None:
     assert not left, f"process groups still alive: {left}"
 
 
-def children_of(pid: int) -> list[int]:
-    """Processes started by ``layers launch`` ``pid`` (they carry LAYERS_PARENT_PID=pid)."""
-    found = []
-    marker = f"LAYERS_PARENT_PID={pid}".encode()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if marker in (entry / "environ").read_bytes().split(b"\0"):
-                    found.append(int(entry.name))
-            except OSError:
-                continue
-    return found
 
 
 def layers(*args: str, timeout_s: float = 60.0) -> subprocess.CompletedProcess:

@@ -88,3 +88,17 @@ def router(spawn) -> str:
 def client(router):
     with ZenohBus("test", connect=[router]) as bus:
         yield bus
+
+
+def children_of(pid: int) -> list[int]:
+    """Processes started by launch ``pid`` (they carry LAYERS_PARENT_PID in their environment)."""
+    found = []
+    marker = f"LAYERS_PARENT_PID={pid}".encode()
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if marker in (entry / "environ").read_bytes().split(b"\0"):
+                    found.append(int(entry.name))
+            except OSError:
+                continue
+    return found

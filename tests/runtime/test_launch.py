@@ -14,21 +14,9 @@ import pytest
 
 from layers.transport.replay import recording_info
 from tests.conftest import REPO
-from tests.runtime.conftest import TEST_NODES
+from tests.runtime.conftest import TEST_NODES, children_of
 
 
-def children_of(pid: int) -> list[int]:
-    """Processes started by launch ``pid`` (they carry LAYERS_PARENT_PID in their environment)."""
-    found = []
-    marker = f"LAYERS_PARENT_PID={pid}".encode()
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if marker in (entry / "environ").read_bytes().split(b"\0"):
-                    found.append(int(entry.name))
-            except OSError:
-                continue
-    return found
 
 
 class Launched:

@@ -164,10 +164,17 @@ def test_callbacks_never_run_concurrently(buses):
 
 
 def test_late_joiner_receives_latched_belief(endpoint):
-    with ZenohBus("filter", namespace="t", connect=[endpoint]) as filt:
+    with ZenohBus("filter", namespace="t", connect=[endpoint]) as filt, \
+            ZenohBus("witness", namespace="t", connect=[endpoint]) as witness:
+        seen = []
+        witness.subscribe("filter/belief", m.Belief, seen.append)
+        witness.subscribe("control/activity", m.Activity, seen.append)
+        settle(filt, witness)
         filt.publish("filter/belief", m.Belief(stamp_ns=1, states=("a", "b"), probs=(1.0, 0.0)))
         filt.publish("filter/belief", BELIEF)
         filt.publish("control/activity", m.Activity(stamp_ns=1, activities=("idle",), probs=(1.0,)))
+        # once the witness has all three, none is still in flight to a subscriber declared later
+        assert wait_for(lambda: len(seen) == 3)
         with ZenohBus("late", namespace="t", connect=[endpoint]) as late:
             beliefs, activities = [], []
             late.subscribe("filter/belief", m.Belief, beliefs.append)
