@@ -38,17 +38,6 @@ class CliError(ValueError):
 
 
 # models and policies ---------------------------------------------------------------------
-def scenario_dir(name: str) -> Path:
-    """A kb scenario by path (``kb/waiter``) or by name (``waiter``, looked up under ``kb/``)."""
-    p = Path(name)
-    if p.is_dir():
-        return p
-    shipped = Path(__file__).resolve().parents[1] / "kb" / name
-    if "/" not in name and shipped.is_dir():
-        return shipped
-    raise CliError(f"{name}: no such scenario directory (expected kb/NAME with the scenario's .toml files)")
-
-
 def load_model(path: str):
     """A model from a Cassandra ``.POMDP`` file or a kb scenario directory (compiled by its rules)."""
     from layers.pomdp import cassandra
@@ -176,7 +165,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 def cmd_kb_check(args: argparse.Namespace) -> int:
     from layers import kb
 
-    root = scenario_dir(args.scenario)
+    root = kb.find(args.scenario)
     t0 = time.perf_counter()
     model, report = kb.compile_model(kb.load(root))
     elapsed = time.perf_counter() - t0
@@ -194,7 +183,7 @@ def cmd_kb_export(args: argparse.Namespace) -> int:
     from layers import kb
     from layers.pomdp import cassandra
 
-    root = scenario_dir(args.scenario)
+    root = kb.find(args.scenario)
     model, _ = kb.compile_model(kb.load(root))
     cassandra.write(model, args.out)
     print(f"{root}: {model.n_states} states, {model.n_actions} actions, {model.n_observations} observations "

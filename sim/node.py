@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as Status
-from layers.kb import Scenario, load
+from layers.kb import Scenario, find, load
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (Belief, Clock, ForceTorque, Localization, SkillGoal, SkillStatus,
@@ -67,7 +67,6 @@ BELIEF_TIMEOUT_S = 2.0
 CONSUMER = "filter"
 """The process whose belief ``--rate max`` waits for."""
 
-REPO = Path(__file__).resolve().parents[1]
 
 
 class SimNode(Driver):
@@ -322,10 +321,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def load_scenario(name: str) -> Scenario:
     """A kb scenario by directory (``kb/waiter``) or by name (``waiter``, under the repository's ``kb/``)."""
-    p = Path(name)
-    if not p.is_dir() and "/" not in name and (REPO / "kb" / name).is_dir():
-        p = REPO / "kb" / name
-    return load(p)
+    return load(find(name))
 
 
 def make_node(args: argparse.Namespace) -> SimNode:

@@ -46,8 +46,6 @@ from layers.transport.node import Node
 
 log = logging.getLogger(__name__)
 
-KB_ROOT = Path(__file__).resolve().parents[2] / "kb"
-
 
 class FilterNode(Node):
     """Drives one :class:`~layers.filter.modes.Mode` from the bus."""
@@ -155,20 +153,9 @@ class FilterNode(Node):
 # -- process -------------------------------------------------------------------------------------
 
 
-def scenario_root(name: str) -> Path:
-    """A scenario by directory (``kb/waiter``) or by name (``waiter``, under the shipped ``kb/``)."""
-    p = Path(name)
-    if p.is_dir():
-        return p
-    shipped = KB_ROOT / name
-    if shipped.is_dir():
-        return shipped
-    raise kb.KbError(p, None, "no such scenario directory (expected kb/NAME with the scenario's .toml files)")
-
-
 def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = TimeConfig()) -> FilterNode:
     """A filter node for ``scenario`` (a directory or a shipped name) in ``mode``."""
-    sc = kb.load(scenario_root(str(scenario)))
+    sc = kb.load(kb.find(scenario))
     ff = features_mod.build(sc)
     model = kb.compile_model(sc)[0] if mode in ("pomdp", "mdp") else None
     return FilterNode(make(mode, ff, model, config))

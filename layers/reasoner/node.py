@@ -174,17 +174,6 @@ def _guaranteed(policy: AlphaPolicy, model: Pomdp) -> float:
 
 # -- the process ---------------------------------------------------------------------------------
 
-def scenario_root(name: str) -> Path:
-    """A scenario directory by path (``kb/waiter``) or by name (``waiter``, under the repo's ``kb/``)."""
-    p = Path(name)
-    if p.is_dir():
-        return p
-    shipped = Path(__file__).resolve().parents[2] / "kb" / name
-    if "/" not in name and shipped.is_dir():
-        return shipped
-    raise FileNotFoundError(f"--scenario {name}: no such scenario directory (expected kb/NAME with .toml files)")
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The reasoner's own flags."""
     parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
@@ -213,7 +202,7 @@ def build(scenario: str | Path, controller: str, *, solver: str | None = None, t
     check_controller(controller)
     if improve and controller == "mdp":
         raise ControllerError("--improve: the mdp controller's policy is exact; there is nothing to improve")
-    root = scenario_root(str(scenario))
+    root = kb.find(scenario)
     model, _ = kb.compile_model(kb.load(root))
     if controller == "mdp":
         if solver not in (None, "mdp"):

@@ -138,17 +138,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="action run when no decision can be trusted (default: the kb's, else idle)")
 
 
-def scenario_root(name: str) -> Path:
-    """A scenario directory by path (``kb/waiter``) or by name (``waiter``, under the repo's ``kb/``)."""
-    p = Path(name)
-    if p.is_dir():
-        return p
-    shipped = Path(__file__).resolve().parents[2] / "kb" / name
-    if "/" not in name and shipped.is_dir():
-        return shipped
-    raise FileNotFoundError(f"--scenario {name}: no such scenario directory (expected kb/NAME with .toml files)")
-
-
 def load_scenario(root: Path) -> tuple[Mapping[str, Program], dict, str | None]:
     """The programs (checked against the scenario), the actions and the kb's safe action, if any."""
     from layers import kb
@@ -169,7 +158,9 @@ def build(scenario: str | Path, controller: str = "fpomdp", *, stale_after_s: fl
                          "comes with a later issue; use fpomdp, pomdp, mdp or fsm")
     if controller not in CONTROLLERS:
         raise ValueError(f"unknown controller '{controller}'; expected one of {', '.join(CONTROLLERS)}")
-    programs, actions, kb_safe = load_scenario(scenario_root(str(scenario)))
+    from layers import kb
+
+    programs, actions, kb_safe = load_scenario(kb.find(scenario))
     safe = safe_action or kb_safe or "idle"
     config = Config(stale_ns=round(stale_after_s * 1e9), safe_action=safe)
     mode = "fsm" if controller == "fsm" else "reasoner"

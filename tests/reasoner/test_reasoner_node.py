@@ -161,7 +161,7 @@ def test_flags_make_the_node_and_hpomdp_is_not_available_yet(scenario, tmp_path)
         rnode.make_node(args)
     with pytest.raises(ControllerError, match="--solver: unknown solver 'qmpd'; did you mean 'qmdp'"):
         rnode.build(scenario, "fpomdp", solver="qmpd", cache=tmp_path / "c")
-    with pytest.raises(FileNotFoundError, match="--scenario nowhere: no such scenario directory"):
+    with pytest.raises(ValueError, match="nowhere: no such scenario directory"):
         rnode.build("nowhere", "fpomdp")
 
 
