@@ -107,13 +107,15 @@ class SpeechNode(_Recognizing):
         reports = []
         for u in due:
             self._conditions = (u.distance_m, u.noise)
+            if u.utterance == SILENCE:  # the person kept silent: voice activity detection hears nothing
+                continue
             heard = self._recognize("sim/truth/utterance", u.utterance, speech_features(*self._conditions))
             if heard is not None:
-                reports.append(heard)
+                reports.append((heard, True))
         if not reports:
-            reports.append(self.heard_nothing())
-        for nbest in reports:
-            self.bus.publish("control/speech", speech_message(now, nbest))
+            reports.append((self.heard_nothing(), False))
+        for nbest, voiced in reports:
+            self.bus.publish("control/speech", speech_message(now, nbest, voiced))
             self.published += 1
 
     def heard_nothing(self) -> dict[str, float]:
@@ -145,11 +147,12 @@ class ActivityNode(_Recognizing):
             self.published += 1
 
 
-def speech_message(stamp_ns: int, nbest: dict[str, float]) -> Speech:
-    """A ``Speech`` from an n-best dict; ``silence`` is added with probability 0 if it was cut."""
+def speech_message(stamp_ns: int, nbest: dict[str, float], heard: bool = True) -> Speech:
+    """A ``Speech`` from an n-best dict; ``silence`` is added with probability 0 if it was cut.
+    ``heard``: an utterance was detected (False for the reports between utterances)."""
     if SILENCE not in nbest:
         nbest = {**nbest, SILENCE: 0.0}
-    return Speech(stamp_ns=stamp_ns, utterances=tuple(nbest), probs=tuple(nbest.values()))
+    return Speech(stamp_ns=stamp_ns, utterances=tuple(nbest), probs=tuple(nbest.values()), heard=heard)
 
 
 # ---- processes ------------------------------------------------------------------------------

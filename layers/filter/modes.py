@@ -169,6 +169,10 @@ class FeatureTracker:
             except InconsistentFeatures as e:
                 raise Rejected("every state impossible", str(e)) from None
         self.probs = probs
+        self._seen(stream, stamp_ns)
+
+    def _seen(self, stream: str, stamp_ns: int) -> None:
+        """The sensor of ``stream`` reported at ``stamp_ns`` (for staleness)."""
         last = self._last_ns[stream]
         self._last_ns[stream] = stamp_ns if last is None else max(last, stamp_ns)
 
@@ -200,10 +204,14 @@ class FeatureTracker:
         self._gaussian_probs = p
         return p
 
-    def on_labels(self, stream: str, stamp_ns: int, labels: Sequence[str], probs: Sequence[float]) -> np.ndarray:
+    def on_labels(self, stream: str, stamp_ns: int, labels: Sequence[str], probs: Sequence[float],
+                  heard: bool = True) -> np.ndarray:
         """A recogniser's distribution (eq. 5's P(m)); returns it over the HMM's labels M.
 
-        Labels the list leaves out (an n-best cut) have probability 0.
+        Labels the list leaves out (an n-best cut) have probability 0. ``heard=False`` is a report
+        of a period in which the recogniser detected no utterance: it is checked, counts as the
+        sensor being alive, and leaves the HMM to predict (eq. 5 steps per utterance; the silent
+        gaps are the robot's idle utterances), instead of twenty silent "measurements" a second.
         """
         h: HmmFeature = self._hmms[stream]
         p = _check_distribution(labels, probs)
@@ -214,6 +222,9 @@ class FeatureTracker:
                            f"{suggest(unknown[0], h.hmm.human_acts)}")
         p_m = np.zeros(len(h.hmm.human_acts))
         p_m[[h.label_index[x] for x in labels]] = p
+        if not heard:
+            self._seen(stream, stamp_ns)
+            return p_m
         i = self._hmm_index[stream]
         f = self.probs[i]
         try:
@@ -234,9 +245,10 @@ class FeatureTracker:
             self._pending[stream] = h.hmm.idle_index
         return p_m
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float]) -> np.ndarray:
+    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+                  heard: bool = True) -> np.ndarray:
         """The speech recogniser's n-best list (see :meth:`on_labels`)."""
-        return self.on_labels("speech", stamp_ns, utterances, probs)
+        return self.on_labels("speech", stamp_ns, utterances, probs, heard)
 
     def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> np.ndarray:
         """The activity recogniser's distribution (see :meth:`on_labels`)."""
@@ -343,7 +355,8 @@ class Mode(Protocol):
 
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> None: ...
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float]) -> None: ...
+    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+                  heard: bool = True) -> None: ...
 
     def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> None: ...
 
@@ -366,8 +379,9 @@ class FpomdpMode:
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> None:
         self.tracker.on_localization(stamp_ns, mean, cov)
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float]) -> None:
-        self.tracker.on_labels("speech", stamp_ns, utterances, probs)
+    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+                  heard: bool = True) -> None:
+        self.tracker.on_labels("speech", stamp_ns, utterances, probs, heard)
 
     def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> None:
         self.tracker.on_labels("activity", stamp_ns, activities, probs)
@@ -446,8 +460,9 @@ class PomdpMode:
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> None:
         self._record(LOCALIZATION, stamp_ns, self.tracker.on_localization(stamp_ns, mean, cov))
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float]) -> None:
-        self._record("speech", stamp_ns, self.tracker.on_labels("speech", stamp_ns, utterances, probs))
+    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+                  heard: bool = True) -> None:
+        self._record("speech", stamp_ns, self.tracker.on_labels("speech", stamp_ns, utterances, probs, heard))
 
     def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> None:
         self._record("activity", stamp_ns, self.tracker.on_labels("activity", stamp_ns, activities, probs))

@@ -106,7 +106,8 @@ class FilterNode(Node):
                     lambda: self.mode.on_localization(m.stamp_ns, (m.x_m, m.y_m, m.yaw_rad), m.covariance))
 
     def _on_speech(self, m: Speech) -> None:
-        self._input("control/speech", m.stamp_ns, lambda: self.mode.on_speech(m.stamp_ns, m.utterances, m.probs))
+        self._input("control/speech", m.stamp_ns,
+                    lambda: self.mode.on_speech(m.stamp_ns, m.utterances, m.probs, m.heard))
 
     def _on_activity(self, m: Activity) -> None:
         self._input("control/activity", m.stamp_ns,

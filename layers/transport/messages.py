@@ -177,11 +177,14 @@ class Localization(Message, frozen=True):
 class Speech(Message, frozen=True):
     """An n-best list of the speech recogniser: ``utterances[i]`` with ``probs[i]``.
 
-    It is a full distribution over what the human said, including :data:`SILENCE`.
+    It is a full distribution over what the human said, including :data:`SILENCE`. ``heard``
+    says whether the recogniser detected an utterance in this period (voice activity); a report
+    with ``heard=False`` keeps the stream alive between utterances.
     """
 
     utterances: tuple[str, ...]
     probs: tuple[float, ...]
+    heard: bool = True
 
     def check(self) -> None:
         self._check_distribution("utterances", self.utterances, "probs", self.probs)

@@ -44,9 +44,7 @@ def test_hmms_take_the_kb_tables_with_o_transposed(ff, scenario):
     assert (d.feature, d.source, d.stream) == ("dialogue", "speech", "speech")
     np.testing.assert_array_equal(d.hmm.T, k.T)
     np.testing.assert_array_equal(d.hmm.O, np.asarray(k.O).T)  # O[m, s] from the kb's O[s, m]
-    # per 20 Hz step: heard with probability p_heard_per_step, then "want" with 0.25
-    h = scenario.params["p_heard_per_step"]
-    assert d.hmm.O[d.hmm.human_acts.index("want"), d.hmm.states.index("cup_a")] == pytest.approx(0.25 * h)
+    assert d.hmm.O[d.hmm.human_acts.index("want"), d.hmm.states.index("cup_a")] == pytest.approx(0.25)
     assert d.hmm.idle == "idle" and d.step_ns == 50_000_000
     assert d.label_index["yes"] == SPEECH.index("yes")
     assert d.act_of["ask_want_cup"] == d.hmm.robot_acts.index("ask")

@@ -451,3 +451,18 @@ def test_any_valid_input_keeps_the_belief_a_distribution(ff, model, events, mode
         report, b = m.tick(now)
         assert _is_distribution(b)
         assert all(_is_distribution(p) for p in report.state.probs)
+
+
+def test_a_report_without_an_utterance_only_keeps_the_stream_alive():
+    """Eq. 5 steps per utterance: a 'heard nothing' report (Speech.heard False) must not count as
+    a measurement, however its n-best reads, while a heard utterance moves the dialogue."""
+    from layers import kb
+    from layers.filter import features, modes
+
+    ff = features.build(kb.load(kb.find("waiter")))
+    quiet, heard, none = (modes.make("fpomdp", ff) for _ in range(3))
+    quiet.on_speech(0, ("silence", "want"), (0.1, 0.9), heard=False)
+    heard.on_speech(0, ("silence", "want"), (0.1, 0.9), heard=True)
+    dialogue = [m.tick(0)[0].state["dialogue"] for m in (quiet, heard, none)]
+    assert dialogue[0] == dialogue[2]
+    assert dialogue[1]["cup_a"] > 2 * dialogue[2]["cup_a"]

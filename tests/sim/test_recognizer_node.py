@@ -55,6 +55,7 @@ def test_one_speech_list_per_tick_silence_high_between_utterances_true_word_rank
         assert list(s.probs) == sorted(s.probs, reverse=True)
     quiet = [s for s in out if s.stamp_ns // TICK not in truth]
     assert all(s.utterances[0] == "silence" for s in quiet)
+    assert not any(s.heard for s in quiet) and all(out[k - 1].heard for k in truth)  # voice activity
     assert np.mean([s.probs[0] for s in quiet]) > 0.8
     ranks = [out[k - 1].utterances.index(w) for k, w in truth.items()]
     # 1 m away in little noise the recogniser is ~90 % right: the true word is first in most lists
@@ -163,3 +164,10 @@ def test_one_distribution_per_new_tick_whatever_the_truth(utterances, clocks, se
     assert sorted({s.stamp_ns for s in out}) == [k * TICK for k in new]
     for s in out:
         assert "silence" in s.utterances and np.isclose(sum(s.probs), 1.0) and min(s.probs) >= 0
+
+
+def test_a_person_keeping_silent_is_not_an_utterance():
+    sim, node, out, _ = speech_system(seed=4)
+    say(sim, 1, "silence")
+    tick(sim, 1)
+    assert len(out) == 1 and not out[0].heard and out[0].utterances[0] == "silence"
