@@ -39,7 +39,6 @@ import logging
 import math
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 
@@ -52,7 +51,6 @@ from layers.transport.messages import (Belief, Clock, ForceTorque, Localization,
 from layers.transport.node import Driver
 from sim.layout import Layout
 from sim.people import HumanBehaviour
-from sim.recognizer_node import make_activity_node, make_speech_node  # noqa: F401  (registry entries)
 from sim.scenario import behaviour_for, check_vocabulary, layout_for
 from sim.skills import skill_server
 from sim.world import Measurements, World, WorldConfig
