@@ -16,6 +16,12 @@ Because the report is the generating model's own posterior, it is calibrated by 
 among hypotheses reported with probability p, a fraction p is right, provided the true labels
 are drawn from ``prior`` (:func:`expected_calibration_error` measures it). When the world's label
 frequencies differ from ``prior``, calibration holds given the prior the recogniser assumes.
+
+The default prior is uniform, on purpose: then the report is the normalised likelihood
+``P(evidence | t')``, which is what the filter's eq. 5 needs, ``Σ_m P(m) O(m | s')``, since
+``O(m | s')`` already says how often each label occurs in each state. A recogniser that
+reported its posterior under the world's label frequencies would make the filter count those
+frequencies twice (it would have to divide them out again).
 Cutting the list to ``n_best`` entries (and renormalising) shifts mass to the kept entries; the
 default keeps every label with non-zero probability, so the report stays the exact posterior.
 """

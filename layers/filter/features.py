@@ -9,8 +9,9 @@
   it and ``O[m, s]`` the kb's ``O[s, m]`` transposed (the layout of :mod:`layers.filter.hmm`);
   the first utterance of the table is the idle one;
 - the holding filter (:mod:`layers.filter.holding`) for the holding feature, whose categories
-  are named by ``holding_categories`` (held, empty); ``attempt_success`` is the kb's
-  ``p_grasp`` parameter when there is one;
+  are named by the kb's ``[holding]`` table (else by ``holding_categories``: held, empty), with
+  that table's sensor-model numbers; ``attempt_success`` is the kb's ``p_grasp`` parameter when
+  there is one and ``[holding]`` does not give it;
 - the fusion (eq. 2) from the kb states' category membership.
 
 It also maps each measurement stream to what it feeds: ``localization`` to the region map,
@@ -33,7 +34,7 @@ import numpy as np
 
 from layers.filter.fusion import Fusion
 from layers.filter.hmm import Hmm
-from layers.filter.holding import HoldingModel
+from layers.filter.holding import HoldingError, HoldingModel
 from layers.filter.region import RegionMap
 from layers.kb.errors import KbError, suggest
 from layers.kb.scenario import Scenario
@@ -195,11 +196,16 @@ def _hmm(sc: Scenario, name: str, streams: Mapping[str, str], vocabulary: Mappin
 
 def _holding(sc: Scenario, used: set[str], categories: tuple[str, str]) -> HoldingFeature:
     left = [f for f in sc.feature_names if f not in used]
-    if len(left) != 1:
-        raise FeatureError(sc.files.get("features", sc.root), ("features",),
+    spec = sc.holding
+    if len(left) != 1 or (spec is not None and spec.feature != left[0]):
+        where = spec.where.path if spec is not None else sc.files.get("features", sc.root)
+        raise FeatureError(where, ("holding",) if spec is not None else ("features",),
                            f"features {left} are measured by no region map or HMM; expected exactly one "
-                           "(the holding feature, measured by the force-torque sensor)")
+                           "(the holding feature, measured by the force-torque sensor)"
+                           + (f", the one [holding] names ('{spec.feature}')" if spec is not None else ""))
     f = sc.feature(left[0])
+    if spec is not None:
+        categories = (spec.held, spec.empty)
     for c in categories:
         if c not in f.categories:
             raise FeatureError(sc.files.get("features", sc.root), ("features", f.name),
@@ -211,7 +217,12 @@ def _holding(sc: Scenario, used: set[str], categories: tuple[str, str]) -> Holdi
     kw = {"categories": tuple(categories)}
     if "p_grasp" in sc.params:
         kw["attempt_success"] = float(sc.params["p_grasp"])
-    model = HoldingModel(**kw)
+    if spec is not None:
+        kw.update(spec.params)
+    try:
+        model = HoldingModel(**kw)
+    except HoldingError as e:
+        raise spec.where.error(str(e)) from None   # only the kb's numbers can be out of range
     skill_of = {a.name: SKILL_OF_PROGRAM[a.program] for a in sc.actions if a.program in SKILL_OF_PROGRAM}
     return HoldingFeature(f.name, model, np.array([f.index(c) for c in categories], dtype=np.intp),
                           MappingProxyType(skill_of))

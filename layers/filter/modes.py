@@ -26,9 +26,10 @@ the feature filters of :mod:`layers.filter.features` over time:
 
 Every mode publishes the feature state of the filters as its features.
 
-**Measurements are steps.** Every recogniser report is a measurement of eq. 5 for the HMM
-step it falls in, so the kb's ``O(m | s)`` must be the distribution of what is reported *per
-step* (including the recogniser's "heard nothing" reports at 20 Hz), not per utterance.
+**Utterances are steps.** A recogniser report that heard an utterance is the measurement of
+eq. 5 for the HMM step it falls in, so the kb's ``O(m | s)`` is per utterance; a report with
+``heard=False`` (speech between utterances, a person keeping silent) only says that the sensor
+is alive, and the HMM keeps predicting with the robot's idle act.
 
 **Time** (:class:`TimeConfig`). Each HMM makes one transition per ``step_ns`` of clock time
 (the kb's ``step_s``); a tick without a measurement predicts with the robot act of the last

@@ -47,7 +47,7 @@ from layers.kb.errors import KbError, suggest
 from layers.kb.expression import ExpressionError, evaluate
 from layers.kb.rule import load_rules
 from layers.kb.scenario import (
-    Action, Cell, Edge, Feature, Hmm, NavGraph, Node, Regions, Scenario, Source, State, Where,
+    Action, Cell, Edge, Feature, Hmm, Holding, NavGraph, Node, Regions, Scenario, Source, State, Where,
 )
 from layers.kb.space import check_partition
 
@@ -55,7 +55,7 @@ log = logging.getLogger(__name__)
 
 TOLERANCE = 1e-6
 KNOWN = ("scenario", "features", "states", "coverage", "actions", "sources", "params", "rules",
-         "regions", "navigation", "hmm", "hierarchy", "programs")
+         "regions", "navigation", "hmm", "holding", "hierarchy", "programs")
 REQUIRED = ("scenario", "features", "states", "actions", "sources", "rules")
 RESERVED = ("hierarchy", "programs")
 
@@ -173,6 +173,7 @@ def load(root: Path | str) -> Scenario:
     regions = _regions(*at("regions"), features) if "regions" in sections else None
     navigation = _navigation(*at("navigation"), features) if "navigation" in sections else None
     hmms = _hmms(*at("hmm"), features, sources, actions, params) if "hmm" in sections else {}
+    holding = _holding(*at("holding"), features) if "holding" in sections else None
     value, path = sections["rules"]
     rules = load_rules(path, value, features, states, actions, sources, params, navigation)
     reserved = {}
@@ -185,7 +186,7 @@ def load(root: Path | str) -> Scenario:
         name=str(name), root=root, discount=discount, initial=MappingProxyType(initial),
         features=features, states=states, excluded=excluded, actions=actions, sources=sources,
         params=params, rules=rules, regions=regions, navigation=navigation,
-        hmms=MappingProxyType(hmms), reserved=MappingProxyType(reserved),
+        hmms=MappingProxyType(hmms), holding=holding, reserved=MappingProxyType(reserved),
         files=MappingProxyType({k: p for k, (_, p) in sections.items()}),
     )
 
@@ -400,6 +401,31 @@ def _navigation(table: dict, w: Where, features: tuple[Feature, ...]) -> NavGrap
             raise ew.error("length must be positive", "length")
         edges.append(Edge(ends[0].name, ends[1].name, length))
     return NavGraph(f.name, tuple(nodes), tuple(edges), w)
+
+
+HOLDING_NUMBERS = {"cup_mass_kg": (1e-6, math.inf), "force_sigma_n": (1e-9, math.inf), "tare_n": (-math.inf, math.inf),
+                   "slip": (0.0, 1.0), "pickup": (0.0, 1.0), "attempt_success": (0.0, 1.0), "reliability": (0.5, 1.0)}
+"""``[holding]`` numbers and their ranges (the fields of layers.filter.holding.HoldingModel)."""
+
+
+def _holding(table: dict, w: Where, features: tuple[Feature, ...]) -> Holding:
+    """``[holding]``: ``feature``, its ``held`` and ``empty`` categories, and sensor-model numbers."""
+    _keys(w, table, ("feature", "held", "empty", "description", *HOLDING_NUMBERS))
+    for k in ("feature", "held", "empty"):
+        if not isinstance(table.get(k), str):
+            raise w.error(f"'{k}' must be a name (a string), got {table.get(k)!r}", k)
+    names = [f.name for f in features]
+    f = next((g for g in features if g.name == table["feature"]), None)
+    if f is None:
+        raise w.error(f"'{table['feature']}' is not a feature{suggest(table['feature'], names)}", "feature")
+    for k in ("held", "empty"):
+        if table[k] not in f.categories:
+            raise w.error(f"'{table[k]}' is not a category of feature '{f.name}'{suggest(table[k], f.categories)}", k)
+    if table["held"] == table["empty"] or len(f.categories) != 2:
+        raise w.error(f"held and empty must be the two categories of '{f.name}' ({list(f.categories)})", "empty")
+    params = {k: _number(Where(w.path, (*w.key, k)), table[k], k, *HOLDING_NUMBERS[k])
+              for k in HOLDING_NUMBERS if k in table}
+    return Holding(f.name, table["held"], table["empty"], MappingProxyType(params), w)
 
 
 def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str, Hmm]:

@@ -8,6 +8,7 @@
   the classic POMDP's observation is the tuple of one category per source.
 - :class:`Regions`: rectangles in the map frame per location category (eqs. 3-4).
 - :class:`Hmm`: a dialogue or activity HMM, ``T[u, s, s'] = T(s' | u, s)``, ``O[s, m] = O(m | s)`` (eq. 5).
+- :class:`Holding`: the holding feature's sensor model (force-torque load, slip, skill outcomes).
 - :class:`NavGraph`: the topological navigation graph used by the Goto rules (section V).
 - :class:`Rule`: one model rule ``{M, S, S', F, Op, P}`` (section V), compiled by :mod:`layers.kb.rules`.
 
@@ -86,6 +87,20 @@ class Cell:
     x_max_m: float
     y_min_m: float
     y_max_m: float
+
+
+@dataclass(frozen=True)
+class Holding:
+    """The holding feature's filter (``[holding]``): its (held, empty) categories and the numbers
+    of :class:`layers.filter.holding.HoldingModel` the kb gives (``params``, same names; SI units,
+    ``slip`` and ``pickup`` per 50 ms filter tick). Fields the kb leaves out keep the filter's
+    defaults."""
+
+    feature: str
+    held: str
+    empty: str
+    params: Mapping[str, float]
+    where: Where
 
 
 @dataclass(frozen=True)
@@ -216,6 +231,7 @@ class Scenario:
     regions: Regions | None
     navigation: NavGraph | None
     hmms: Mapping[str, Hmm]
+    holding: Holding | None = None
     reserved: Mapping[str, Mapping[str, object]] = field(default_factory=lambda: MappingProxyType({}))
     files: Mapping[str, Path] = field(default_factory=lambda: MappingProxyType({}))
 

@@ -26,9 +26,9 @@ clock, at a higher priority, overtake the measurements published before it, and 
 recognisers' and the sequencer's messages race with the simulator's): the filter applies its
 inputs at the tick their stamp falls in, in stamp order (:mod:`layers.filter.schedule`).
 
-A recording does not say which scenario, controller (filter mode) and policy made it: the
-caller builds the filter node and ``decide`` for them (``layers replay --check --scenario
---controller [--filter-mode] [--policy]``, defaults waiter and fpomdp).
+The caller builds the filter node and ``decide`` for the recording's scenario, controller
+(filter mode) and policy: ``layers replay --check`` takes them from its flags, else from the
+run metadata a launch writes into the recording (scenario, controller, seed, rate, minutes).
 
 Pure: functions over ``(log_time_ns, relative_key, data)`` rows and a node; no file, no clock.
 """

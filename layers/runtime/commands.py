@@ -40,7 +40,7 @@ EPILOG_REPLAY = """examples:
   layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447
   layers replay run.mcap --rate max --include 'control/**' --include clock
   layers replay run.mcap --remap filter/belief=filter/belief --start 30 --duration 60 --loop
-  layers replay run.mcap --check --scenario waiter --controller fpomdp   (offline; exit 1 on a divergence)
+  layers replay run.mcap --check     (offline: the scenario and controller the recording names; exit 1 on a divergence)
 """
 EPILOG_INFO = """example:
   layers info recordings/demo-20260101-120000.mcap --json
@@ -155,8 +155,11 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
     flags = {"--scenario": args.scenario, "--controller": args.controller, "--minutes": args.minutes,
              "--rate": args.rate, "--seed": args.seed}
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
+    run = {"scenario": args.scenario, "controller": args.controller or "fpomdp",
+           "seed": 0 if args.seed is None else args.seed,  # the processes' defaults when not given
+           "rate": args.rate or "1", "minutes": args.minutes}
     options = launch.LaunchOptions(
-        nodes=nodes, flags=flags, record=record, restart=args.restart, minutes=args.minutes,
+        nodes=nodes, flags=flags, run={k: str(v) for k, v in run.items() if v is not None}, record=record, restart=args.restart, minutes=args.minutes,
         namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
         timeout_s=args.timeout, verbose=args.verbose, progress=None if args.json else _progress,
     )
@@ -258,17 +261,22 @@ def _decider(controller):
 def cmd_check(args: argparse.Namespace) -> int:
     """``layers replay FILE --check``: the filter and the reasoner recomputed offline and compared
     (:mod:`layers.runtime.check`); 0 when the recording is reproduced, 1 at the first divergence.
-    A recording does not say which scenario, filter mode and controller made it: the flags do."""
+    The scenario and controller are the flags', else those the recording's metadata names (a
+    launch writes them), else waiter and fpomdp."""
     from layers.filter import node as filter_node
     from layers.reasoner import node as reasoner_node
     from layers.reasoner.controller import ControllerError
     from layers.runtime import check
-    from layers.transport.replay import RecordingError, read_recording
+    from layers.transport.replay import RecordingError, read_recording, run_metadata
 
     try:
         namespace, rows = read_recording(args.file)
+        run = run_metadata(args.file)
     except RecordingError as e:
         raise _cli_error(str(e)) from None
+    # a flag given wins; else what the recording says of its run; else the defaults
+    args.scenario = args.scenario or run.get("scenario") or "waiter"
+    args.controller = args.controller or run.get("controller") or "fpomdp"
     if args.controller not in filter_node.CONTROLLER_MODES:
         close = difflib.get_close_matches(args.controller, list(filter_node.CONTROLLER_MODES), n=1)
         hint = f"; did you mean '{close[0]}'?" if close else ""
@@ -319,6 +327,7 @@ def info_dict(path: str) -> dict:
     return {
         "path": str(info.path), "namespace": info.namespace, "messages": info.messages,
         "start_ns": info.start_ns, "end_ns": info.end_ns, "duration_s": seconds, "complete": info.indexed,
+        "run": dict(info.run),
         "channels": [{"topic": c.topic, "schema": c.schema, "messages": c.messages,
                       "rate_hz": (c.messages / seconds) if seconds > 0 else None} for c in info.channels],
     }
@@ -332,6 +341,8 @@ def cmd_info(args: argparse.Namespace) -> int:
     note = "" if d["complete"] else "  (no summary: recovered from an interrupted recording)"
     print(f"{d['path']}: namespace '{d['namespace']}', {d['messages']} messages over "
           f"{d['duration_s']:.2f} s of simulated time{note}")
+    if d["run"]:
+        print("  run: " + ", ".join(f"{k} {v}" for k, v in d["run"].items()))
     width = max((len(c["topic"]) for c in d["channels"]), default=5)
     print(f"  {'topic':{width}s}  {'schema':16s} {'messages':>9s} {'rate Hz':>9s}")
     for c in d["channels"]:
@@ -396,9 +407,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                     help="recompute the filter's features and beliefs from the recorded measurements and executed "
                          "actions, and each decision from its recorded belief; exit 0 if all agree within 1e-9, "
                          "else print the first divergence and exit 1")
-    ck.add_argument("--scenario", default="waiter", help="scenario of the recording (default: %(default)s)")
-    ck.add_argument("--controller", default="fpomdp", help="controller of the recording's reasoner "
-                    "(default: %(default)s)")
+    ck.add_argument("--scenario", default=None,
+                    help="scenario of the recording (default: the one its metadata names, else waiter)")
+    ck.add_argument("--controller", default=None, help="controller of the recording's reasoner "
+                    "(default: the one its metadata names, else fpomdp)")
     ck.add_argument("--filter-mode", default=None, choices=("fpomdp", "pomdp", "mdp"),
                     help="mode of the recording's filter, if it was overridden (default: the controller's)")
     ck.add_argument("--policy", default=None, metavar="FILE",

@@ -139,6 +139,8 @@ class LaunchOptions:
 
     nodes: tuple[str, ...] | None = None
     flags: dict[str, str] = field(default_factory=dict)
+    run: dict[str, str] = field(default_factory=dict)
+    """What the recording's metadata says of the run (scenario, controller, seed ...)."""
     record: Path | None = None
     restart: bool = False
     minutes: float | None = None
@@ -253,6 +255,9 @@ class Launch:
         for flag, value in flags.items():
             if value is not None and flag in accepted:
                 argv += [flag, str(value)]
+        if name == "recorder":  # the run's description, for replay --check and info
+            for key, value in self.options.run.items():
+                argv += ["--meta", f"{key}={value}"]
         return argv + ["--connect", self.endpoint, "--namespace", self.options.namespace]
 
     def _start(self, name: str, wait: bool = True) -> None:

@@ -58,8 +58,11 @@ class RecorderNode(Node):
         self, path: str | Path, include: Sequence[str] = ("**",), exclude: Sequence[str] = (),
         split_size_mb: float | None = None, split_duration_s: float | None = None,
         flush_interval_s: float = FLUSH_INTERVAL_S, queue_max: int = QUEUE_MAX,
+        run: dict[str, str] | None = None,
     ) -> None:
         self.path = Path(path)
+        self.run_info = dict(run or {})
+        """Written into every part's ``layers`` metadata record (scenario, controller, seed ...)."""
         self.include = tuple(keyexpr.check(k) for k in (include or ("**",)))
         self.exclude = tuple(keyexpr.check(k) for k in exclude)
         for flag, value in (("--split-size", split_size_mb), ("--split-duration", split_duration_s)):
@@ -144,7 +147,7 @@ class RecorderNode(Node):
         if self._recorder is not None:
             self._close_part()
         path = self._part_path(len(self.parts))
-        self._recorder = Recorder(path, namespace)
+        self._recorder = Recorder(path, namespace, run=self.run_info)
         self._part_drops: dict[str, int] = {}
         self.parts.append(path)
         self._part_clock0, self._part_wall0 = self._clock_ns, time.monotonic()
@@ -241,6 +244,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start a new file every S seconds of simulated time")
     parser.add_argument("--flush-interval", type=float, default=FLUSH_INTERVAL_S, metavar="S",
                         help="write buffered messages to disk every S wall seconds (default %(default)s)")
+    parser.add_argument("--meta", action="append", type=meta_item, metavar="KEY=VALUE",
+                        help="describe the run in the file's metadata (repeatable; launch writes scenario, "
+                             "controller, seed, rate and minutes, which 'layers replay --check' reads)")
+
+
+def meta_item(text: str) -> tuple[str, str]:
+    """``--meta KEY=VALUE``."""
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip() or key.strip() == "namespace":
+        raise argparse.ArgumentTypeError(f"'{text}': expected KEY=VALUE with a KEY other than 'namespace'")
+    return key.strip(), value
 
 
 def add_selection_arguments(parser: argparse.ArgumentParser) -> None:
@@ -261,4 +275,4 @@ def make_node(args: argparse.Namespace) -> RecorderNode:
     path = Path(args.out) if args.out else default_path()
     return RecorderNode(path, include=args.include or ("**",), exclude=args.exclude or (),
                         split_size_mb=args.split_size, split_duration_s=args.split_duration,
-                        flush_interval_s=args.flush_interval)
+                        flush_interval_s=args.flush_interval, run=dict(getattr(args, "meta", None) or ()))

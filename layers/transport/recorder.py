@@ -3,7 +3,8 @@
 One channel per key (topic ``{ns}/{key}``, message encoding ``json``), one schema per message
 type (schema encoding ``jsonschema``, the type's JSON Schema from :func:`codec.json_schema`),
 zstd-compressed chunks; the file opens in Foxglove and the ``mcap`` CLI. A metadata record
-``layers`` holds the namespace.
+``layers`` holds the namespace and what describes the run (``run``: for a launch, its scenario,
+controller, seed, rate and minutes), which ``layers replay --check`` and ``layers info`` read.
 
 Times: ``log_time`` is simulated time, the latest ``{ns}/clock`` stamp the recorder has seen
 (never decreasing), so log-time order is arrival order, and ``sequence`` numbers messages in
@@ -19,7 +20,7 @@ from __future__ import annotations
 import json
 import logging
 from pathlib import Path
-from typing import BinaryIO, Callable
+from typing import BinaryIO, Callable, Mapping
 
 from mcap.writer import CompressionType, Writer
 
@@ -41,9 +42,14 @@ class Recorder:
     """
 
     def __init__(self, path: str | Path, namespace: str = registry.DEFAULT_NAMESPACE,
-                 chunk_size: int = 1024 * 1024) -> None:
+                 chunk_size: int = 1024 * 1024, run: Mapping[str, str] | None = None) -> None:
         self.path = Path(path)
         self.namespace = registry.check_namespace(namespace)
+        run = dict(run or {})
+        for k, v in run.items():
+            if not (isinstance(k, str) and isinstance(v, str)) or k == "namespace" or not k:
+                raise ValueError(f"recorder: run metadata {k!r} = {v!r}: expected a name other than "
+                                 "'namespace' and a string value")
         self.written = 0
         self.counts: dict[str, int] = {}
         """Messages written per relative key."""
@@ -56,7 +62,7 @@ class Recorder:
         try:
             self._writer = Writer(self._file, chunk_size=chunk_size, compression=CompressionType.ZSTD)
             self._writer.start(profile="", library="layers")
-            self._writer.add_metadata(METADATA_NAME, {"namespace": self.namespace})
+            self._writer.add_metadata(METADATA_NAME, {"namespace": self.namespace, **run})
         except Exception:
             self._file.close()
             raise

@@ -14,9 +14,9 @@ from __future__ import annotations
 
 import logging
 import struct
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator, Sequence, TypeVar
+from typing import Iterator, Mapping, Sequence, TypeVar
 
 import zstandard
 from mcap.exceptions import McapError
@@ -54,7 +54,8 @@ def read_recording(path: str | Path) -> tuple[str, list[tuple[int, str, bytes]]]
         namespace, rows = _read_indexed(path)
     except McapError as e:
         log.warning("%s: no valid summary (%s); recovering what was written", path, e)
-        namespace, rows = _read_linear(path)
+        meta, rows = _read_linear(path)
+        namespace = (meta or {}).get("namespace")
     if namespace is None:
         raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
     rows.sort(key=lambda r: (r[0], r[1]))
@@ -66,13 +67,34 @@ def _check_channel(path: Path, channel) -> None:
         raise RecordingError(path, f"channel '{channel.topic}' has encoding '{channel.message_encoding}', expected 'json'")
 
 
+def run_metadata(path: str | Path) -> dict[str, str]:
+    """What the recording says about its run (scenario, controller, seed ...: the ``layers``
+    metadata record without the namespace); empty for a file recorded without it."""
+    path = Path(path)
+    if not path.is_file():
+        raise RecordingError(path, "no such file")
+    try:
+        with open(path, "rb") as f:
+            meta = _layers_metadata(make_reader(f).iter_metadata())
+    except McapError:
+        meta = _read_linear(path, messages=False)[0]
+    if meta is None:
+        raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
+    return {k: v for k, v in meta.items() if k != "namespace"}
+
+
+def _layers_metadata(records) -> dict[str, str] | None:
+    meta = None
+    for m in records:
+        if m.name == METADATA_NAME:
+            meta = dict(m.metadata)
+    return meta
+
+
 def _read_indexed(path: Path) -> tuple[str | None, list]:
     with open(path, "rb") as f:
         reader = make_reader(f)
-        namespace = None
-        for meta in reader.iter_metadata():
-            if meta.name == METADATA_NAME:
-                namespace = meta.metadata.get("namespace")
+        namespace = (_layers_metadata(reader.iter_metadata()) or {}).get("namespace")
         rows = []
         for _schema, channel, message in reader.iter_messages(log_time_order=False):
             _check_channel(path, channel)
@@ -80,9 +102,10 @@ def _read_indexed(path: Path) -> tuple[str | None, list]:
     return namespace, rows
 
 
-def _read_linear(path: Path) -> tuple[str | None, list]:
-    """Read records in file order until the first one that is cut off or fails its CRC."""
-    namespace = None
+def _read_linear(path: Path, messages: bool = True) -> tuple[dict[str, str] | None, list]:
+    """Read records in file order until the first one that is cut off or fails its CRC (only up
+    to the ``layers`` metadata record unless ``messages``); that record and the rows."""
+    meta = None
     channels: dict[int, Channel] = {}
     rows = []
     with open(path, "rb") as f:
@@ -96,13 +119,15 @@ def _read_linear(path: Path) -> tuple[str | None, list]:
                 log.warning("%s: stopped at an incomplete record after %d messages (%s)", path, len(rows), e)
                 break
             if isinstance(record, Metadata) and record.name == METADATA_NAME:
-                namespace = record.metadata.get("namespace")
+                meta = dict(record.metadata)
+                if not messages:
+                    break
             elif isinstance(record, Channel):
                 _check_channel(path, record)
                 channels[record.id] = record
             elif isinstance(record, McapMessage) and record.channel_id in channels:
                 rows.append((record.log_time, record.sequence, channels[record.channel_id].topic, record.data))
-    return namespace, rows
+    return meta, rows
 
 
 @dataclass(frozen=True)
@@ -126,6 +151,8 @@ class RecordingInfo:
     channels: tuple[ChannelInfo, ...]
     indexed: bool
     """False if the file had no summary (recovered from an interrupted recording)."""
+    run: Mapping[str, str] = field(default_factory=dict)
+    """What the recording says about its run (:func:`run_metadata`)."""
 
     @property
     def duration_ns(self) -> int:
@@ -153,7 +180,8 @@ def recording_info(path: str | Path) -> RecordingInfo:
         channels = tuple(ChannelInfo(registry.full_key(namespace, k), registry.type_for(k).__name__, n)
                          for k, n in sorted(counts.items()))
         times = [t for t, _, _ in rows] or [0]
-        return RecordingInfo(path, namespace, min(times), max(times), len(rows), channels, indexed=False)
+        return RecordingInfo(path, namespace, min(times), max(times), len(rows), channels, indexed=False,
+                             run=run_metadata(path))
     if namespace is None:
         raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
     stats = summary.statistics
@@ -162,7 +190,7 @@ def recording_info(path: str | Path) -> RecordingInfo:
                      stats.channel_message_counts.get(cid, 0))
          for cid, c in summary.channels.items()), key=lambda c: c.topic))
     return RecordingInfo(path, namespace, stats.message_start_time, stats.message_end_time,
-                         stats.message_count, channels, indexed=True)
+                         stats.message_count, channels, indexed=True, run=run_metadata(path))
 
 
 class ReplayBus(MemoryBus):

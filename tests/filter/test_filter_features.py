@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import shutil
 from pathlib import Path
 
@@ -11,6 +13,7 @@ import pytest
 from layers import kb
 from layers.filter import features
 from layers.filter.features import FeatureError
+from layers.filter.holding import HoldingModel
 from layers.filter.fusion import fuse
 from layers.filter.region import occupancy
 
@@ -93,9 +96,17 @@ def test_a_recogniser_vocabulary_that_differs_from_the_kb_is_an_error(scenario):
         features.build(scenario, vocabulary={"speeech": SPEECH})
 
 
+def test_holding_takes_the_kb_sensor_model(ff):
+    m = ff.holding.model
+    # kb/waiter/holding.toml: the simulated cup's mass and the sensor's noise, not the defaults
+    assert (m.cup_mass_kg, m.force_sigma_n, m.slip, m.reliability) == (0.25, 0.5, 0.001, 0.9)
+
+
 def test_holding_categories_must_be_in_the_kb(scenario):
+    bare = dataclasses.replace(scenario, holding=None)  # without [holding], the caller names them
+    assert features.build(bare).holding.model.cup_mass_kg == HoldingModel().cup_mass_kg
     with pytest.raises(FeatureError, match="holding category 'held' is not a category of feature 'holding'"):
-        features.build(scenario, holding_categories=("held", "none"))
+        features.build(bare, holding_categories=("held", "none"))
 
 
 def test_a_stream_without_an_hmm_is_an_error(scenario):

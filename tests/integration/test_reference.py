@@ -19,7 +19,7 @@ import threading
 import pytest
 
 from layers.transport.messages import Belief, Clock, Decision
-from layers.transport.replay import recording_info
+from layers.transport.replay import recording_info, run_metadata
 from tests.integration.conftest import REFERENCE, TICK_HZ, belief_rate_hz, check_schemas, layers, stamps
 
 
@@ -41,9 +41,10 @@ def test_the_reference_is_small_and_complete(reference):
 
 
 def test_check_reproduces_the_reference(reference):
-    done = layers("replay", str(reference), "--check", "--scenario", "waiter", "--controller", "fpomdp")
+    assert run_metadata(reference)["controller"] == "fpomdp"   # --check takes it from the recording
+    done = layers("replay", str(reference), "--check")
     assert done.returncode == 0, done.stdout + done.stderr[-2000:]
-    assert "check passed" in done.stdout
+    assert "check passed" in done.stdout and "scenario 'waiter', filter mode fpomdp" in done.stdout
 
 
 def test_info_on_the_reference(reference):

@@ -76,6 +76,8 @@ def test_info_summarises_the_recording(run):
     assert done.returncode == 0, done.stderr
     info = json.loads(done.stdout)
     assert info["complete"] and info["namespace"] == "robot"
+    assert info["run"] == {"scenario": "waiter", "controller": "fpomdp", "seed": "3", "rate": "max",
+                           "minutes": str(MINUTES)}
     by_topic = {c["topic"]: c for c in info["channels"]}
     assert by_topic["robot/filter/belief"]["messages"] == len(stamps(record, "filter/belief"))
     assert by_topic["robot/filter/belief"]["schema"] == "Belief"

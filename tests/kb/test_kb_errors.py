@@ -171,3 +171,14 @@ def test_hmm_row_that_does_not_sum_to_one(waiter_copy):
     root = waiter_copy("hmm.toml", "wave = { idle = 0.025, wave = 0.975 }", "wave = { idle = 0.025, wave = 0.9 }")
     expect(root, "hmm.toml", line_of(root, "hmm.toml", "wave = 0.9 }"),
            "[hmm.activity.transition.idle.wave] probabilities sum to 0.925, expected 1")
+
+
+def test_holding_errors_name_the_key(waiter_copy):
+    root = waiter_copy("holding.toml", 'held = "cup"', 'held = "cups"')
+    expect(root, "holding.toml", line_of(root, "holding.toml", "held ="), "[holding.held] 'cups' is not a category of feature 'holding'; did you mean 'cup'?")
+    root = waiter_copy("holding.toml", "force_sigma_n = 0.5", "force_sigma_n = -0.5")
+    expect(root, "holding.toml", line_of(root, "holding.toml", "force_sigma_n ="), "[holding.force_sigma_n] -0.5 is outside [1e-09, inf] (force_sigma_n)")
+    root = waiter_copy("holding.toml", "slip = 0.001", "slipp = 0.001")
+    expect(root, "holding.toml", line_of(root, "holding.toml", "slipp ="), "[holding.slipp] unknown key 'slipp'; did you mean 'slip'?; expected one of "
+           "['feature', 'held', 'empty', 'description', 'cup_mass_kg', 'force_sigma_n', 'tare_n', 'slip', "
+           "'pickup', 'attempt_success', 'reliability']")

@@ -242,6 +242,12 @@ def test_the_person_follows_the_kb_probabilities(waiter):
         behaviour_for(bad)
 
 
+def test_the_filter_s_holding_model_describes_the_simulated_cup(waiter):
+    from layers.filter.features import build
+    from sim.world import WorldConfig
+    assert build(waiter).holding.model.cup_mass_kg == WorldConfig().cup_mass_kg
+
+
 def test_the_robot_drives_the_kb_graph(waiter):
     L = layout_for(waiter)
     nav = waiter.navigation

@@ -12,7 +12,7 @@ from layers.transport import messages as m
 from layers.transport.bus import MemoryBus
 from layers.transport.recorder import Recorder, record
 from layers.transport.registry import STREAMS as ALL_STREAMS
-from layers.transport.replay import RecordingError, ReplayBus, read_recording
+from layers.transport.replay import RecordingError, ReplayBus, read_recording, recording_info, run_metadata
 
 STREAMS = [s for s in ALL_STREAMS if s.reply is None]  # pub/sub streams, not the queryable
 
@@ -127,6 +127,20 @@ def test_recorder_refuses_unknown_keys_and_after_close(tmp_path):
     assert rec.drops == {"unknown key": 1, "closed": 1}
     ns, rows = read_recording(tmp_path / "x.mcap")
     assert ns == "robot" and rows == []
+
+
+def test_the_run_is_described_in_the_metadata_also_of_a_cut_off_file(tmp_path):
+    path = tmp_path / "run.mcap"
+    run = {"scenario": "waiter", "controller": "pomdp", "seed": "3"}
+    with Recorder(path, "robot", run=run) as rec:
+        rec.write("clock", b'{"stamp_ns":1}')
+    assert run_metadata(path) == run and recording_info(path).run == run
+    data = path.read_bytes()
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(data[: len(data) // 2])      # no summary: read record by record
+    assert run_metadata(cut) == run
+    with pytest.raises(ValueError, match="run metadata 'namespace'"):
+        Recorder(tmp_path / "bad.mcap", run={"namespace": "x"})
 
 
 def test_reading_a_file_that_is_not_a_recording(tmp_path):
