@@ -11,6 +11,8 @@ out; no file is read here):
   ``[params]`` defines (same names: ``arrival_rate_per_s``, ``p_wants_cup`` ...), so the
   simulated person follows the probabilities the model was compiled from; the fields the kb
   does not give keep the simulator's defaults;
+- :func:`true_categories`: the kb categories of what really is (ground truth under
+  ``sim/truth/...``), for scoring beliefs against the truth;
 - :func:`check_vocabulary`: the kb's observation sources ``speech`` and ``activity`` use
   exactly the labels of the simulated recognisers (:mod:`sim.recognizer`), or a
   :class:`~layers.kb.KbError` names the file, the source and the difference.
@@ -69,6 +71,24 @@ def behaviour_for(scenario: Scenario, base: HumanBehaviour | None = None) -> Hum
             raise KbError(_file(scenario, "params"), ("params", name),
                           f"not a valid human behaviour parameter ({e})") from None
     return dataclasses.replace(base, **given)
+
+
+INTENT_CATEGORY = {"absent": "absent", "none": "no_cup", "cup_a": "cup_a", "cup_b": "cup_b"}
+"""sim/truth/intent (sim/people.py; "absent" while nobody is there) -> the kb's dialogue category."""
+GESTURE_CATEGORY = {"leave": "none", "idle": "idle", "wave": "wave", "point_a": "point_a", "point_b": "point_b"}
+"""sim/truth/gesture -> the kb's activity category (a person leaving or gone is no activity)."""
+
+
+def true_categories(location: str, holding: bool, intent: str, gesture: str) -> dict[str, str]:
+    """The waiter kb's category of each feature for the simulator's truth: ``location`` (the
+    category of the region the true pose is in), whether the robot holds a cup, the person's
+    intent and gesture (names of :mod:`sim.people`). Unknown names raise ``ValueError``."""
+    if intent not in INTENT_CATEGORY or gesture not in GESTURE_CATEGORY:
+        raise ValueError(f"truth: intent '{intent}' or gesture '{gesture}' unknown (expected one of "
+                         f"{list(INTENT_CATEGORY)} and {list(GESTURE_CATEGORY)})")
+    activity = "none" if intent == "absent" else GESTURE_CATEGORY[gesture]
+    return {"location": location, "holding": "cup" if holding else "none",
+            "dialogue": INTENT_CATEGORY[intent], "activity": activity}
 
 
 def check_vocabulary(scenario: Scenario) -> None:

@@ -248,6 +248,18 @@ def test_the_filter_s_holding_model_describes_the_simulated_cup(waiter):
     assert build(waiter).holding.model.cup_mass_kg == WorldConfig().cup_mass_kg
 
 
+def test_truth_maps_to_kb_categories(waiter):
+    from sim.scenario import GESTURE_CATEGORY, INTENT_CATEGORY, true_categories
+    cats = {f.name: f.categories for f in waiter.features}
+    assert set(INTENT_CATEGORY.values()) == set(cats["dialogue"])
+    assert set(GESTURE_CATEGORY.values()) <= set(cats["activity"])
+    assert true_categories("table_a", True, "cup_b", "point_b") == {
+        "location": "table_a", "holding": "cup", "dialogue": "cup_b", "activity": "point_b"}
+    assert true_categories("wait", False, "absent", "idle")["activity"] == "none"  # nobody: no activity
+    with pytest.raises(ValueError, match="intent 'maybe'"):
+        true_categories("wait", False, "maybe", "idle")
+
+
 def test_the_robot_drives_the_kb_graph(waiter):
     L = layout_for(waiter)
     nav = waiter.navigation
