@@ -37,6 +37,8 @@ import collections
 import dataclasses
 import logging
 import math
+import os
+import sys
 import threading
 import time
 
@@ -82,6 +84,8 @@ class SimNode(Driver):
             raise ValueError(f"sim: minutes must be > 0, got {minutes!r}")
         base = config or WorldConfig()
         kw = {"gui": gui or base.gui, "recognizers": False}
+        if kw["gui"]:
+            check_display()
         if behaviour is not None:
             kw["behaviour"] = behaviour
         self.config = dataclasses.replace(base, **kw)
@@ -281,6 +285,14 @@ class SimNode(Driver):
 
 
 # ---- process -------------------------------------------------------------------------------
+
+def check_display(environ=os.environ) -> None:
+    """PyBullet's window needs a display; without one its GUI connection ends the process
+    (exit 1, no message), so this says why first."""
+    if sys.platform.startswith("linux") and not (environ.get("DISPLAY") or environ.get("WAYLAND_DISPLAY")):
+        raise ValueError("sim: --gui needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set "
+                         "(run without --gui for the headless simulator, or under xvfb-run)")
+
 
 def parse_rate(text: str) -> float | None:
     """``--rate``: a positive factor of real time (``1``, ``20``) or ``max`` (None)."""

@@ -248,6 +248,19 @@ def test_the_filter_s_holding_model_describes_the_simulated_cup(waiter):
     assert build(waiter).holding.model.cup_mass_kg == WorldConfig().cup_mass_kg
 
 
+def test_gui_without_a_display_is_a_clear_error(monkeypatch):
+    import sys as _sys
+    from sim.node import check_display
+    monkeypatch.setattr(_sys, "platform", "linux")
+    with pytest.raises(ValueError, match="--gui needs a display, and neither DISPLAY nor WAYLAND_DISPLAY is set"):
+        check_display({})
+    check_display({"DISPLAY": ":0"})       # a display: PyBullet's window can open
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(ValueError, match="needs a display"):
+        SimNode(gui=True)
+
+
 def test_truth_maps_to_kb_categories(waiter):
     from sim.scenario import GESTURE_CATEGORY, INTENT_CATEGORY, true_categories
     cats = {f.name: f.categories for f in waiter.features}
