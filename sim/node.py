@@ -9,11 +9,13 @@
    once spent; then every active skill is stepped at ``t`` (skills act before the physics);
 2. :meth:`sim.world.World.tick` advances to ``t + 50 ms``;
 3. everything of the tick is published, the clock last, so that a consumer which acts on the
-   clock has the tick's data already: ground truth (``sim/truth/robot_pose`` every tick;
-   ``intent`` when it changes, ``absent`` while nobody is there; each ``utterance`` that ended,
-   with the distance and noise it was said in; ``gesture`` when it changes or the camera looks
-   at it (``seen``), with distance and occlusion; each ``cup`` when it moves by more than
-   :data:`CUP_MOVED_M` or changes hands), ``control/localization`` (EKF mean and full
+   clock has the tick's data already: ground truth (``intent`` when it changes, ``absent``
+   while nobody is there; each ``utterance`` that ended, with the distance and noise it was
+   said in; ``gesture`` when it changes or the camera looks at it (``seen``), with distance and
+   occlusion; each ``cup`` when it moves by more than :data:`CUP_MOVED_M` or changes hands;
+   last ``robot_pose``, every tick, which closes the tick's truth: one publisher and one
+   priority keep their order, while the clock, at a higher priority, may overtake them),
+   ``control/localization`` (EKF mean and full
    covariance), ``control/force_torque``, ``control/skill/{name}/status`` for every status the
    server produced (stamped ``t``), then ``clock`` (``t + 50 ms``). The person is ``person``
    (one at a time), the cups ``cup0``, ``cup1`` ... (the layout's order).
@@ -23,10 +25,13 @@ The recognisers are not run here: ``sim/truth/utterance`` and ``sim/truth/gestur
 
 :meth:`SimNode.run` paces the ticks: ``--rate R`` keeps simulated time at R x the wall clock
 (the only wall-clock use besides transport timeouts); ``--rate max`` runs as fast as it can but
-never outruns the filter: after each tick it waits for the ``filter/belief`` stamped with that
-tick's clock (at most ``belief_timeout_s`` wall seconds; a timeout is counted in
-:attr:`SimNode.belief_timeouts` and in the bus diagnostics as ``filter/belief: belief wait
-timeout``), unless no ``filter`` process is alive. ``--minutes M`` ends the run: :meth:`step`
+never outruns its consumers: after each tick it waits for the ``filter/belief`` and the
+``sequencer/status`` stamped with that tick's clock (the sequencer ends every tick with one,
+after the tick's skill goals), each unless its process is not alive, at most
+``belief_timeout_s`` wall seconds in all (a timeout is counted in :attr:`SimNode.belief_timeouts`
+and in the bus diagnostics as ``filter/belief: belief wait timeout`` or ``sequencer/status:
+...``). So a goal decided at tick T is taken at T + 1 whatever the wall-clock speed, and a run
+at ``--rate max`` does what the same run at ``--rate 1`` does. ``--minutes M`` ends the run: :meth:`step`
 returns False once M simulated minutes have passed, and :meth:`run` returns.
 """
 
@@ -48,8 +53,8 @@ from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as
 from layers.kb import Scenario, find, load
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus, Handle
-from layers.transport.messages import (Belief, Clock, ForceTorque, Localization, SkillGoal, SkillStatus,
-                                       TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
+from layers.transport.messages import (Belief, Clock, ForceTorque, Localization, SequencerStatus, SkillGoal,
+                                       SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
 from layers.transport.node import Driver
 from sim.layout import Layout
 from sim.people import HumanBehaviour
@@ -64,8 +69,8 @@ HUMAN = "person"
 
 CUP_MOVED_M = 0.005
 BELIEF_TIMEOUT_S = 2.0
-CONSUMER = "filter"
-"""The process whose belief ``--rate max`` waits for."""
+CONSUMERS = {"filter": "filter/belief", "sequencer": "sequencer/status"}
+"""The processes whose output for a tick ``--rate max`` waits for, and the key of that output."""
 
 
 
@@ -101,7 +106,7 @@ class SimNode(Driver):
         self._deadlines: dict[tuple[str, str], int] = {}
         self._handles: list[Handle] = []
         self._cond = threading.Condition()
-        self._belief_ns = -1
+        self._done_ns = {p: -1 for p in CONSUMERS}   # the latest tick each consumer has answered
         self._alive: set[str] = set()
         self._last: dict[str, object] = {}
 
@@ -112,7 +117,9 @@ class SimNode(Driver):
         self.server = skill_server(self.world)
         self.clock_ns = self.world.now_ns
         self._handles = [bus.subscribe("control/skill/*/goal", SkillGoal, self._goals.append),
-                         bus.subscribe("filter/belief", Belief, self._on_belief),
+                         bus.subscribe("filter/belief", Belief, lambda m: self._on_done("filter", m.stamp_ns)),
+                         bus.subscribe("sequencer/status", SequencerStatus,
+                                       lambda m: self._on_done("sequencer", m.stamp_ns)),
                          bus.watch_alive(self._on_alive)]
         log.info("sim: seed %d, rate %s, %s", self.seed, "max" if self.rate is None else f"{self.rate:g}x",
                  "no end" if self.end_ns is None else f"{self.end_ns * 1e-9:g} s")
@@ -200,7 +207,6 @@ class SimNode(Driver):
 
     def _publish_truth(self, m: Measurements) -> None:
         tr, now, pub = m.truth, m.stamp_ns, self.bus.publish
-        pub("sim/truth/robot_pose", TruthRobotPose(stamp_ns=now, x_m=tr.pose[0], y_m=tr.pose[1], yaw_rad=tr.pose[2]))
         intent = tr.intent if tr.person_present else "absent"
         if self._changed("intent", intent):
             pub("sim/truth/intent", TruthIntent(stamp_ns=now, human=HUMAN, intent=intent))
@@ -218,6 +224,8 @@ class SimNode(Driver):
             if last is None or last[1] != held or np.linalg.norm(np.subtract(p, last[0])) > CUP_MOVED_M:
                 self._last[f"cup{i}"] = (p, held)
                 pub("sim/truth/cup", TruthCup(stamp_ns=now, cup=f"cup{i}", x_m=p[0], y_m=p[1], z_m=p[2], held_by=held))
+        # last: it closes the tick's truth (one publisher, one priority: it arrives after the rest)
+        pub("sim/truth/robot_pose", TruthRobotPose(stamp_ns=now, x_m=tr.pose[0], y_m=tr.pose[1], yaw_rad=tr.pose[2]))
 
     def _changed(self, what: str, value: object) -> bool:
         if self._last.get(what) == value:
@@ -226,9 +234,9 @@ class SimNode(Driver):
         return True
 
     # ---- pacing ----------------------------------------------------------------------------
-    def _on_belief(self, b: Belief) -> None:
+    def _on_done(self, process: str, stamp_ns: int) -> None:
         with self._cond:
-            self._belief_ns = max(self._belief_ns, b.stamp_ns)
+            self._done_ns[process] = max(self._done_ns[process], stamp_ns)
             self._cond.notify_all()
 
     def _on_alive(self, process: str, alive: bool) -> None:
@@ -236,28 +244,33 @@ class SimNode(Driver):
             (self._alive.add if alive else self._alive.discard)(process)
             self._cond.notify_all()
 
-    def wait_for_belief(self, stamp_ns: int, stop: threading.Event | None = None) -> bool:
-        """Wait (wall clock) until a belief stamped >= ``stamp_ns`` has arrived.
+    def wait_for_consumers(self, stamp_ns: int, stop: threading.Event | None = None) -> bool:
+        """Wait (wall clock) until every alive consumer (:data:`CONSUMERS`) has answered the tick
+        ``stamp_ns`` (a belief or a status stamped >= it).
 
-        True at once if no ``filter`` is alive; False after :attr:`belief_timeout_s` (counted),
-        or when ``stop`` is set.
+        True at once if none is alive; False after :attr:`belief_timeout_s` (counted), or when
+        ``stop`` is set.
         """
         deadline = time.monotonic() + self.belief_timeout_s
         with self._cond:
-            while self._belief_ns < stamp_ns and CONSUMER in self._alive:
+            while True:
+                waiting = [p for p in CONSUMERS if p in self._alive and self._done_ns[p] < stamp_ns]
+                if not waiting:
+                    return True
                 left = deadline - time.monotonic()
                 if left <= 0:
                     self.belief_timeouts += 1
-                    self.bus.diagnostics.count_rejected(
-                        "filter/belief", "belief wait timeout",
-                        f"no belief stamped {stamp_ns} within {self.belief_timeout_s:g} s; proceeding")
-                    log.warning("no belief for t = %.2f s within %.1f s: proceeding", stamp_ns * 1e-9,
-                                self.belief_timeout_s)
+                    for p in waiting:
+                        self.bus.diagnostics.count_rejected(
+                            CONSUMERS[p], f"{p} wait timeout" if p != "filter" else "belief wait timeout",
+                            f"nothing on {CONSUMERS[p]} stamped {stamp_ns} within {self.belief_timeout_s:g} s; "
+                            "proceeding")
+                    log.warning("no %s for t = %.2f s within %.1f s: proceeding",
+                                " or ".join(CONSUMERS[p] for p in waiting), stamp_ns * 1e-9, self.belief_timeout_s)
                     return False
                 if stop is not None and stop.is_set():
                     return False
                 self._cond.wait(min(left, 0.05))
-        return True
 
     def run(self, bus: Bus, stop: threading.Event) -> None:
         """Start, tick at ``rate`` (or as fast as the filter follows) until done or stopped, close."""
@@ -272,7 +285,7 @@ class SimNode(Driver):
                     log.info("sim: %.1f s of simulated time done", self.clock_ns * 1e-9)
                     break
                 if self.rate is None:
-                    self.wait_for_belief(self.clock_ns, stop)
+                    self.wait_for_consumers(self.clock_ns, stop)
                     continue
                 delay = t0 + k * dt_s / self.rate - time.monotonic()
                 if delay > 0:

@@ -8,7 +8,12 @@ calibrated model of :mod:`sim.recognizer` (the one piece of recogniser code; the
 :func:`sim.recognizer.speech_features` / :func:`~sim.recognizer.activity_features`), with its
 own generator seeded from ``--seed``, so a run on ``MemoryBus`` is the same for the same seed.
 
-- :class:`SpeechNode` publishes ``control/speech`` on every ``clock`` tick (20 Hz, DESIGN.md):
+Both report once per simulator tick (20 Hz, DESIGN.md), when ``sim/truth/robot_pose`` of the
+tick arrives: the simulator publishes it after the tick's other truth, in the same order they
+arrive (the clock, at a higher priority, may overtake the truth, so it is not the trigger), so
+what a report says does not depend on the timing of the run.
+
+- :class:`SpeechNode` publishes ``control/speech`` on every tick:
   for each utterance that ended since the last tick (truth stamped at or before the tick), the
   recogniser's n-best list; on a tick without one, the report of a recogniser that heard
   nothing: its posterior given the top hypothesis ``silence`` with an accuracy drawn for the
@@ -31,7 +36,7 @@ import logging
 import numpy as np
 
 from layers.transport.bus import Bus, Handle
-from layers.transport.messages import SILENCE, Activity, Clock, Speech, TruthGesture, TruthUtterance
+from layers.transport.messages import SILENCE, Activity, Speech, TruthGesture, TruthRobotPose, TruthUtterance
 from layers.transport.node import Node
 from sim.recognizer import (CalibratedRecognizer, RecognizerError, activity_features, activity_recognizer,
                             speech_features, speech_recognizer)
@@ -75,7 +80,7 @@ class _Recognizing(Node):
 
 
 class SpeechNode(_Recognizing):
-    """Truth utterances and the clock in, one ``Speech`` n-best list per tick out."""
+    """Truth utterances in, one ``Speech`` n-best list per tick (robot pose truth) out."""
 
     name = "speech"
 
@@ -92,14 +97,14 @@ class SpeechNode(_Recognizing):
     def start(self, bus: Bus) -> None:
         self.bus = bus
         self._handles = [bus.subscribe("sim/truth/utterance", TruthUtterance, self._on_utterance),
-                         bus.subscribe("clock", Clock, self._on_clock)]
+                         bus.subscribe("sim/truth/robot_pose", TruthRobotPose, self._on_tick)]
 
     def _on_utterance(self, u: TruthUtterance) -> None:
         self._pending.append(u)
 
-    def _on_clock(self, clock: Clock) -> None:
-        now = clock.stamp_ns
-        if now <= self._last_tick_ns:          # a latched clock seen again, or time went back
+    def _on_tick(self, pose: TruthRobotPose) -> None:
+        now = pose.stamp_ns
+        if now <= self._last_tick_ns:          # time went back
             return
         self._last_tick_ns = now
         due = [u for u in self._pending if u.stamp_ns <= now]

@@ -205,6 +205,13 @@ class Executive:
     def execution(self) -> Execution | None:
         return self._running.execution if self._running else None
 
+    def current_status(self) -> Status:
+        """The executive's own state (``node_path`` empty): the program it runs, or idle."""
+        r = self._running
+        if r is None:
+            return Status("", (), "idle", "")
+        return Status(r.program or r.execution.program, (), "running", r.action)
+
     def stale(self, now_ns: int) -> str:
         """Why the belief (fsm: the feature state) cannot be used at ``now_ns``; '' if it can."""
         if self.mode == "fsm":

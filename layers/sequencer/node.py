@@ -4,12 +4,19 @@
 ``programs.toml``, and then
 
 - consumes ``clock`` (each message is one tick), ``filter/belief``, ``filter/features`` and
-  ``control/skill/*/status``;
+  ``control/skill/*/status``; while a ``filter`` process is alive, the tick of a clock waits
+  for the belief (``fsm``: the feature state) stamped with it, so it decides on the belief of
+  that tick whatever the order of arrival (a newer clock runs a waiting tick first);
 - queries ``reasoner/decide`` with the latest belief each time a program has finished
   (``--decide-timeout`` wall seconds; no answer: the safe action, then ask again);
 - publishes ``control/skill/{skill}/goal`` (a cancel is the goal's id with ``cancel=True`` and
-  the reason in ``params["reason"]``), every node state change on
-  ``sequencer/status`` and every finished action on ``sequencer/executed``.
+  the reason in ``params["reason"]``) and every finished action on ``sequencer/executed`` as
+  they happen, and at the end of each tick, on ``sequencer/status``, every node state change of
+  the tick, or, on a tick without one, the executive's own state (``node_path`` empty: the
+  program it runs, or idle). So every tick ends with a status stamped with it, published after
+  the tick's goals and executed actions (which travel at a higher priority): the simulator at
+  ``--rate max`` waits for it before its next tick, so a goal decided at tick T starts at T
+  whatever the wall-clock speed.
 
 ``--controller fsm`` asks no reasoner: it runs the ``fsm`` program on the feature state.
 ``--stale-after S`` (simulated seconds) bounds the age of a usable belief.
@@ -49,6 +56,9 @@ class SequencerNode(Node):
         self._belief: Belief | None = None
         self._bus: Bus | None = None
         self._handles: list[Handle] = []
+        self._filter_alive = False
+        self._input_ns = -1                 # stamp of the latest belief (fsm: feature state)
+        self._pending: int | None = None    # a clock tick waiting for the filter's output of it
 
     def start(self, bus: Bus) -> None:
         self._bus = bus
@@ -56,6 +66,7 @@ class SequencerNode(Node):
                 ("control/skill/*/status", SkillStatus, self._on_status), ("clock", Clock, self._on_clock)]
         for key, kind, cb in subs:
             self._handles.append(bus.subscribe(key, kind, cb))
+        self._handles.append(bus.watch_alive(self._on_alive))
         log.info("sequencer (%s) started on namespace %s", self.executive.mode, bus.namespace)
 
     def close(self) -> None:
@@ -68,23 +79,60 @@ class SequencerNode(Node):
     def _on_belief(self, msg: Belief) -> None:
         self._belief = msg
         self.executive.on_belief(Snapshot(msg.stamp_ns, msg.states, msg.probs))
+        if self.executive.mode != "fsm":
+            self._filter_output(msg.stamp_ns)
 
     def _on_features(self, msg: Features) -> None:
         self.executive.on_features(msg.stamp_ns, msg.features)
+        if self.executive.mode == "fsm":
+            self._filter_output(msg.stamp_ns)
 
     def _on_status(self, msg: SkillStatus) -> None:
         self.executive.on_skill(msg.goal_id, msg.state, msg.reason)
+
+    def _on_alive(self, process: str, alive: bool) -> None:
+        if process == "filter":
+            self._filter_alive = alive
+            if not alive and self._pending is not None:   # nothing more will come for it
+                self._run_pending()
+
+    # A tick waits for the filter's output stamped with it (if a filter is alive), so that it
+    # decides on the belief of the same tick whatever the order in which the clock and the
+    # belief arrive; a newer clock runs a waiting tick first with what has arrived.
+    def _filter_output(self, stamp_ns: int) -> None:
+        self._input_ns = max(self._input_ns, stamp_ns)
+        if self._pending is not None and self._input_ns >= self._pending:
+            self._run_pending()
+
+    def _run_pending(self) -> None:
+        now, self._pending = self._pending, None
+        self._tick(now)
 
     def _on_clock(self, msg: Clock) -> None:
         if self.now_ns is not None and msg.stamp_ns < self.now_ns:
             log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)
             return
-        self.now_ns = now = msg.stamp_ns
+        if self._pending is not None:
+            if msg.stamp_ns <= self._pending:           # the latched clock seen again
+                return
+            log.info("tick %d ns made without the filter's output of it", self._pending)
+            self._run_pending()
+        if self._filter_alive and self._input_ns < msg.stamp_ns:
+            self._pending = msg.stamp_ns
+            return
+        self._tick(msg.stamp_ns)
+
+    def _tick(self, now: int) -> None:
+        self.now_ns = now
+        statuses: list = []
         step = self.executive.tick(now)
-        self._emit(step)
+        self._emit(step, statuses)
         if step.ask is not None:
             choice, problem = self._ask(now, step.ask)
-            self._emit(self.executive.decided(now, choice, problem))
+            self._emit(self.executive.decided(now, choice, problem), statuses)
+        for s in statuses or [self.executive.current_status()]:
+            self._bus.publish("sequencer/status", SequencerStatus(stamp_ns=now, program=s.program,
+                                                                  node_path=s.node_path, state=s.state, action=s.action))
 
     # I/O ---------------------------------------------------------------------------------------
     def _ask(self, now_ns: int, snap: Snapshot) -> tuple[Choice | None, str]:
@@ -101,7 +149,8 @@ class SequencerNode(Node):
             return None, str(exc)
         return Choice(d.action, d.belief_stamp_ns, d.value), ""
 
-    def _emit(self, step: Step) -> None:
+    def _emit(self, step: Step, statuses: list) -> None:
+        """Publish the step's goals and finished actions; its statuses go to ``statuses``."""
         bus, now = self._bus, step.stamp_ns
         for c in step.commands:
             if isinstance(c, StartGoal):
@@ -110,9 +159,7 @@ class SequencerNode(Node):
                 goal = SkillGoal(stamp_ns=now, goal_id=c.goal_id, skill=c.skill, params={"reason": c.reason},
                                  cancel=True)
             bus.publish(f"control/skill/{c.skill}/goal", goal)
-        for s in step.statuses:
-            bus.publish("sequencer/status", SequencerStatus(stamp_ns=now, program=s.program, node_path=s.node_path,
-                                                            state=s.state, action=s.action))
+        statuses.extend(step.statuses)
         for f in step.finished:
             bus.publish("sequencer/executed", Executed(stamp_ns=now, action=f.action, start_ns=f.start_ns,
                                                        end_ns=f.end_ns, outcome=f.outcome))

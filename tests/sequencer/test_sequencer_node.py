@@ -107,6 +107,35 @@ def test_each_finished_program_asks_the_reasoner_with_the_latest_belief():
     assert ("pick", ("pick", "bounded", "grasp"), "running", "pick") in running
 
 
+def test_every_tick_ends_with_a_status_stamped_with_it_after_its_goals():
+    w = World(answers=["goto_counter"])
+    order: list[str] = []
+    w.bus.subscribe("control/skill/*/goal", SkillGoal, lambda g: order.append("goal"))
+    w.bus.subscribe("sequencer/executed", Executed, lambda e: order.append("executed"))
+    w.bus.subscribe("sequencer/status", SequencerStatus, lambda st: order.append("status"))
+    w.belief(0)
+    w.clock(0)                                         # decides: a goal, then the tick's statuses
+    assert order[0] == "goal" and set(order[1:]) == {"status"}
+    for t in (50 * MS, 100 * MS):                      # nothing changes: the executive's own state
+        w.clock(t)
+        assert (w.status[-1].stamp_ns, w.status[-1].node_path, w.status[-1].state,
+                w.status[-1].action) == (t, (), "running", "goto_counter")
+    assert sorted({st.stamp_ns for st in w.status}) == [0, 50 * MS, 100 * MS]
+
+
+def test_with_a_filter_alive_a_tick_decides_on_the_belief_of_its_own_stamp():
+    w = World(answers=["goto_counter", "idle"])
+    w.bus.peer("filter").declare_alive()
+    w.belief(0)
+    w.clock(50 * MS)                    # its belief is not there yet (it came behind the clock)
+    assert w.asked == [] and w.status == []
+    w.belief(50 * MS)                   # now the tick runs, on the belief of 50 ms
+    assert [r.belief.stamp_ns for r in w.asked] == [50 * MS] and w.status[-1].stamp_ns == 50 * MS
+    w.clock(100 * MS)                   # the filter stays silent: the next clock runs the tick
+    w.clock(150 * MS)
+    assert sorted({st.stamp_ns for st in w.status}) == [50 * MS, 100 * MS]
+
+
 def test_a_reasoner_that_never_answers_gives_the_safe_action_then_a_retry():
     w = World(answers=None)  # no queryable: the query times out
     w.belief(0)

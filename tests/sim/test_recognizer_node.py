@@ -7,7 +7,7 @@ import pytest
 
 from layers.kb import KbError
 from layers.transport.bus import MemoryBus
-from layers.transport.messages import Activity, Clock, Speech, TruthGesture, TruthUtterance
+from layers.transport.messages import Activity, Speech, TruthGesture, TruthRobotPose, TruthUtterance
 from sim.recognizer import ACTIVITY_LABELS, SPEECH_LABELS, Accuracy, CalibratedRecognizer, speech_recognizer
 from sim.recognizer_node import (ActivityNode, SpeechNode, add_arguments, make_activity_node, make_speech_node,
                                  speech_message)
@@ -32,11 +32,12 @@ def say(sim, k, word, distance_m=1.0, noise=0.1):
 
 
 def tick(sim, k):
-    sim.publish("clock", Clock(stamp_ns=k * TICK, rate=0.0))
+    """The simulator's tick k as the recognisers see it: the robot pose closes the tick's truth."""
+    sim.publish("sim/truth/robot_pose", TruthRobotPose(stamp_ns=k * TICK, x_m=1.0, y_m=1.0, yaw_rad=0.0))
 
 
 def script(sim, ticks, every=5, words=("want", "a", "yes")):
-    """Clock ticks 1..ticks; an utterance ends on every ``every``-th, cycling through ``words``."""
+    """Ticks 1..ticks; an utterance ends on every ``every``-th, cycling through ``words``."""
     truth = {}
     for k in range(1, ticks + 1):
         if k % every == 0:
@@ -83,13 +84,13 @@ def test_same_seed_same_bytes_other_seed_other_bytes():
     assert runs[0] != runs[2]
 
 
-def test_an_utterance_that_arrives_after_its_clock_is_reported_at_the_next_tick():
+def test_an_utterance_that_arrives_after_its_tick_is_reported_at_the_next_tick():
     rec = speech_recognizer()
     exact = CalibratedRecognizer(rec.labels, rec.confusion, Accuracy(0.0, (0.0, 0.0), 0.0, 1.0, 1.0))
     sim, _, out, _ = speech_system(recognizer=exact)          # always right, certain
     tick(sim, 1)
-    say(sim, 1, "yes", 0.5, 0.0)          # overtaken by its clock (another priority on Zenoh)
-    tick(sim, 1)                          # a latched clock delivered again: ignored
+    say(sim, 1, "yes", 0.5, 0.0)          # late (the simulator publishes it before the pose)
+    tick(sim, 1)                          # the same tick again: ignored
     tick(sim, 2)
     assert [s.stamp_ns for s in out] == [TICK, 2 * TICK]
     assert out[0].utterances == ("silence",) and out[1].utterances == ("yes", "silence")

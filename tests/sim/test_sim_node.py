@@ -10,8 +10,8 @@ import pytest
 
 from layers.kb import KbError
 from layers.transport.bus import MemoryBus
-from layers.transport.messages import (Belief, Clock, Localization, SkillGoal, SkillStatus, Speech, TruthGesture,
-                                       TruthUtterance)
+from layers.transport.messages import (Belief, Clock, Localization, SequencerStatus, SkillGoal, SkillStatus, Speech,
+                                       TruthGesture, TruthUtterance)
 from sim.node import SimNode, add_arguments, load_scenario, make_node, parse_rate
 from sim.people import HumanBehaviour
 from sim.recognizer_node import ActivityNode, SpeechNode
@@ -100,10 +100,11 @@ def test_clock_at_20_hz_the_tick_published_before_its_clock_and_minutes_end_the_
     assert [c.stamp_ns for c in clocks] == [k * TICK for k in range(1, 61)]
     assert {c.rate for c in clocks} == {1.0}
     assert [m.stamp_ns for m in s.decoded("control/localization", Localization)] == [c.stamp_ns for c in clocks]
-    # every tick: truth and measurements, then the clock last
-    tick = [k for k, _ in s.raw if k != "clock"][:3]
-    assert tick == ["sim/truth/robot_pose", "sim/truth/intent", "sim/truth/gesture"]
+    # every tick: truth (closed by the robot pose) and measurements, then the clock last
     first = [k for k, _ in s.raw][: [k for k, _ in s.raw].index("clock") + 1]
+    truth = [k for k in first if k.startswith("sim/truth/")]
+    assert truth[:2] == ["sim/truth/intent", "sim/truth/gesture"] and truth[-1] == "sim/truth/robot_pose"
+    assert "sim/truth/cup" in truth and first.index("sim/truth/robot_pose") < first.index("control/localization")
     assert first[-3:] == ["control/localization", "control/force_torque", "clock"]
     loc = s.decoded("control/localization", Localization)[-1]
     assert np.linalg.eigvalsh(np.array(loc.covariance)).min() > 0       # a full 3x3 Gaussian
@@ -181,6 +182,22 @@ def fake_filter(bus, answer):
         peer.subscribe("clock", Clock, lambda c: peer.publish(
             "filter/belief", Belief(stamp_ns=c.stamp_ns, states=("a",), probs=(1.0,))))
     return peer
+
+
+def test_rate_max_waits_for_the_sequencer_s_status_of_the_tick_too(waiter):
+    bus = MemoryBus()
+    fake_filter(bus, True)
+    seq = bus.peer("sequencer")                     # alive, and ends some ticks with a status
+    clocks = []
+    bus.subscribe("clock", Clock, lambda c: (clocks.append(c), len(clocks) % 2 and seq.publish(
+        "sequencer/status", SequencerStatus(stamp_ns=c.stamp_ns, program="", node_path=(), state="idle"))))
+    seq.declare_alive()
+    node = SimNode(layout_for(waiter), behaviour_for(waiter), rate=None, minutes=0.01, belief_timeout_s=0.02)
+    sim_bus = bus.peer("sim")
+    node.run(sim_bus, threading.Event())
+    assert len(clocks) == 12
+    assert node.belief_timeouts == 5                # ticks 2, 4, ... 10 had no status (the 12th ends the run)
+    assert sim_bus.diagnostics.rejected.get("sequencer/status: sequencer wait timeout", 0) == 5
 
 
 @pytest.mark.parametrize("filter_, timeouts", [("answers", 0), ("silent", 11), ("none", 0)])
