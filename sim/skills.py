@@ -23,13 +23,14 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from typing import Any, Mapping
 
 import numpy as np
 
 from layers.control.skills import Param, SkillFeedback, SkillResult, SkillServer
 from sim.forcetorque import held_mass
-from sim.localization import wrap
+from sim.localization import wrap_float
 from sim.people import ROBOT_UTTERANCES
 from sim.world import CUP_HEIGHT_M, PANDA_MOUNT, World
 
@@ -107,21 +108,28 @@ class DriveToPos(SimSkill):
         self.goal_yaw = goal.yaw_rad
         self.i = 0
         self.turning = False
-        self.history: list[np.ndarray] = []
+        # the estimates of the last stuck_s (and one more): the oldest is compared with the newest
+        self.history: deque[tuple[float, float, float]] = deque(
+            maxlen=int(round(self.p["stuck_s"] * self.world.config.tick_hz)) + 1)
         self.total = self._remaining(est)
 
-    def _remaining(self, est: np.ndarray) -> float:
-        pts = np.vstack([est[:2], self.points[self.i:, :2]])
-        return float(np.hypot(*np.diff(pts, axis=0).T).sum())
+    def _remaining(self, est) -> float:
+        """Path length left: to the current waypoint, then from waypoint to waypoint."""
+        x, y = float(est[0]), float(est[1])
+        total = 0.0
+        for px, py in self.points[self.i:, :2].tolist():
+            total += math.hypot(px - x, py - y)
+            x, y = px, py
+        return total
 
     def phase(self) -> str:
         return f"turning at {self.p['target']}" if self.turning else f"to waypoint {self.i}"
 
     def _step(self, now_ns: int) -> SkillFeedback | SkillResult:
         w = self.world
-        est = w.ekf.mean
-        self.history.append(est.copy())
-        px, py, radius = self.points[self.i]
+        est = tuple(w.ekf.mean.tolist())
+        self.history.append(est)
+        px, py, radius = self.points[self.i].tolist()
         dx, dy = px - est[0], py - est[1]
         d = math.hypot(dx, dy)
         last = self.i == len(self.points) - 1
@@ -129,36 +137,34 @@ class DriveToPos(SimSkill):
             self.turning = False          # pushed off the goal while turning: drive back
         if last and (self.turning or d < radius):
             self.turning = True
-            e = float(wrap(self.goal_yaw - est[2]))
+            e = wrap_float(self.goal_yaw - est[2])
             if abs(e) < 0.03:
                 w.drive(0.0, 0.0)
                 return SkillResult(True, "", {"x_m": est[0], "y_m": est[1], "yaw_rad": est[2],
                                               "error_m": d})
-            w.drive(0.0, math.copysign(float(np.clip(1.5 * abs(e), 0.15, self.W_MAX)), e))
+            w.drive(0.0, math.copysign(min(max(1.5 * abs(e), 0.15), self.W_MAX), e))
         elif not last and d < radius:
             self.i += 1
             return self._step_feedback(est)
         else:
-            e = float(wrap(math.atan2(dy, dx) - est[2]))
-            w_cmd = float(np.clip(2.0 * e, -self.W_MAX, self.W_MAX))
+            e = wrap_float(math.atan2(dy, dx) - est[2])
+            w_cmd = min(max(2.0 * e, -self.W_MAX), self.W_MAX)
             v_cmd = 0.0 if abs(e) > 0.4 else min(self.V_MAX, 0.8 * d + 0.05) * math.cos(e)
             w.drive(v_cmd, w_cmd)
-        n = int(round(self.p["stuck_s"] * w.config.tick_hz))
-        if len(self.history) > n:
-            old = self.history[-n - 1]
-            moved = math.hypot(*(est[:2] - old[:2])) + 0.3 * abs(float(wrap(est[2] - old[2])))
+        if len(self.history) == self.history.maxlen:
+            old = self.history[0]
+            moved = math.hypot(est[0] - old[0], est[1] - old[1]) + 0.3 * abs(wrap_float(est[2] - old[2]))
             if moved < 0.03:
                 self.halt()
                 return SkillResult(False, f"stuck at ({est[0]:.2f}, {est[1]:.2f}): moved {moved:.3f} m in "
                                           f"{self.p['stuck_s']:.1f} s, {self._remaining(est):.2f} m short of "
                                           f"{self.p['target']}", {"x_m": est[0], "y_m": est[1]})
-            self.history = self.history[-n - 1:]
         return self._step_feedback(est)
 
-    def _step_feedback(self, est: np.ndarray) -> SkillFeedback:
+    def _step_feedback(self, est) -> SkillFeedback:
         rem = self._remaining(est)
         prog = 1.0 - rem / self.total if self.total > 1e-9 else 1.0
-        return SkillFeedback(float(np.clip(prog, 0.0, 1.0)), self.phase(), {"remaining_m": rem})
+        return SkillFeedback(min(max(prog, 0.0), 1.0), self.phase(), {"remaining_m": rem})
 
     def halt(self) -> None:
         self.world.drive(0.0, 0.0)

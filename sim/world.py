@@ -4,7 +4,9 @@
 window) and is deterministic for a seed: :meth:`World.reset` rebuilds it from scratch. Physics
 runs at ``config.physics_hz`` (default 120 Hz with 10 solver iterations; at 60 or 80 Hz the arm
 no longer reaches its poses with the gains used here); :meth:`World.tick` advances one control
-tick (20 Hz of simulated time) and returns the tick's :class:`Measurements`:
+tick (20 Hz of simulated time) and returns the tick's :class:`Measurements`. The Husky is
+pybullet_data's with its rigid parts merged exactly into one link (:mod:`sim.robot`), on an
+infinite ground plane, and the arm's upper links have no contacts: the same bodies, a cheaper step.
 
 - the EKF pose estimate (:mod:`sim.localization`) from noisy odometry of the true base motion
   and range-bearing fixes of the layout's landmarks;
@@ -40,6 +42,7 @@ from sim.localization import Ekf, LandmarkSensor, OdometryNoise, increment
 from sim.people import Event, HumanBehaviour, People
 from sim.recognizer import (CalibratedRecognizer, activity_features, activity_recognizer, speech_features,
                             speech_recognizer)
+from sim.robot import husky_urdf
 
 log = logging.getLogger(__name__)
 
@@ -195,7 +198,11 @@ class World:
 
     def _build(self) -> None:
         c, L = self.client, self.layout
-        self.plane = pb.loadURDF("plane.urdf", physicsClientId=c)
+        # an infinite plane rather than plane.urdf's 200 m box: wheel-ground contacts are found
+        # by the convex-plane algorithm instead of GJK/EPA (a step ~12 % cheaper)
+        self.plane = pb.createMultiBody(0, pb.createCollisionShape(pb.GEOM_PLANE, physicsClientId=c),
+                                        pb.createVisualShape(pb.GEOM_MESH, fileName="plane100.obj",
+                                                             physicsClientId=c), physicsClientId=c)
         mu = float(self.rng.uniform(*self.config.floor_friction))
         pb.changeDynamics(self.plane, -1, lateralFriction=mu, physicsClientId=c)
         w, h = L.room_m
@@ -219,9 +226,12 @@ class World:
             self.cups.append(b)
         node = L.node(L.start)
         orn = pb.getQuaternionFromEuler((0, 0, node.yaw_rad))
-        # (URDF_MERGE_FIXED_LINKS would make a step ~20 % cheaper, but moves the base's centre of
-        # mass back and changes how the skid-steered base turns, for which the controller is tuned)
-        self.husky = pb.loadURDF("husky/husky.urdf", (node.x_m, node.y_m, 0.0), orn, physicsClientId=c)
+        # the Husky with its fixed links merged exactly (sim/robot.py): the same rigid body, a
+        # step ~10 % cheaper (URDF_MERGE_FIXED_LINKS misplaces the merged centre of mass); wheels
+        # as true cylinders rather than PyBullet's default convex hulls of them
+        self.husky = pb.loadURDF(str(husky_urdf(pb, pybullet_data.getDataPath())), (node.x_m, node.y_m, 0.0), orn,
+                                 flags=pb.URDF_USE_INERTIA_FROM_FILE | pb.URDF_USE_IMPLICIT_CYLINDER,
+                                 physicsClientId=c)
         names = {pb.getJointInfo(self.husky, j, physicsClientId=c)[1].decode(): j
                  for j in range(pb.getNumJoints(self.husky, physicsClientId=c))}
         self.wheels = tuple(names[n] for n in WHEEL_NAMES)
@@ -237,6 +247,10 @@ class World:
         for j in range(-1, pb.getNumJoints(self.panda, physicsClientId=c)):
             for k in range(-1, pb.getNumJoints(self.husky, physicsClientId=c)):
                 pb.setCollisionFilterPair(self.husky, self.panda, k, j, 0, physicsClientId=c)
+        # the arm's base and upper links (panda_link0-3) stay behind the Husky's front above its
+        # plate, where nothing but the Husky is (filtered above): no contacts to look for
+        for j in range(-1, ARM_JOINTS[3]):
+            pb.setCollisionFilterGroupMask(self.panda, j, 0, 0, physicsClientId=c)
         for j, q in zip(ARM_JOINTS, ARM_HOME):
             pb.resetJointState(self.panda, j, q, physicsClientId=c)
         for f in FINGERS:
@@ -245,6 +259,8 @@ class World:
         self.arm_target = np.array(ARM_HOME)
         self.hand_target = self._line = None
         self.finger_target, self.finger_force = 0.04, 20.0
+        self._sent = None                  # the motor commands last sent (World.tick)
+        self._landmarks = (L, L.landmark_array())
         px, py = L.person_spot
         pcol = pb.createCollisionShape(pb.GEOM_CYLINDER, radius=PERSON_RADIUS_M, height=1.7, physicsClientId=c)
         pvis = pb.createVisualShape(pb.GEOM_CYLINDER, radius=PERSON_RADIUS_M, length=1.7,
@@ -272,17 +288,23 @@ class World:
         """Advance one control tick (physics substeps, person, ambient, sensors)."""
         c = self.client
         self._follow_line()
-        v, w = self.state.drive
-        wl = (v - w * SKID_TRACK_M / 2) / WHEEL_RADIUS_M
-        wr = (v + w * SKID_TRACK_M / 2) / WHEEL_RADIUS_M
-        pb.setJointMotorControlArray(self.husky, self.wheels, pb.VELOCITY_CONTROL, targetVelocities=(wl, wr, wl, wr),
-                                     forces=(60.0,) * 4, physicsClientId=c)
-        pb.setJointMotorControlArray(self.panda, ARM_JOINTS, pb.POSITION_CONTROL,
-                                     targetPositions=self.arm_target, forces=(87.0,) * 4 + (30.0,) * 3,
-                                     positionGains=(0.3,) * 7, physicsClientId=c)
-        pb.setJointMotorControlArray(self.panda, FINGERS, pb.POSITION_CONTROL,
-                                     targetPositions=(self.finger_target,) * 2, forces=(self.finger_force,) * 2,
-                                     physicsClientId=c)
+        # motor targets stay set in PyBullet: send only what changed since the last tick
+        command = (self.state.drive, tuple(self.arm_target.tolist()), self.finger_target, self.finger_force)
+        sent, self._sent = self._sent, command
+        if sent is None or command[0] != sent[0]:
+            v, w = self.state.drive
+            wl = (v - w * SKID_TRACK_M / 2) / WHEEL_RADIUS_M
+            wr = (v + w * SKID_TRACK_M / 2) / WHEEL_RADIUS_M
+            pb.setJointMotorControlArray(self.husky, self.wheels, pb.VELOCITY_CONTROL,
+                                         targetVelocities=(wl, wr, wl, wr), forces=(60.0,) * 4, physicsClientId=c)
+        if sent is None or command[1] != sent[1]:
+            pb.setJointMotorControlArray(self.panda, ARM_JOINTS, pb.POSITION_CONTROL,
+                                         targetPositions=command[1], forces=(87.0,) * 4 + (30.0,) * 3,
+                                         positionGains=(0.3,) * 7, physicsClientId=c)
+        if sent is None or command[2:] != sent[2:]:
+            pb.setJointMotorControlArray(self.panda, FINGERS, pb.POSITION_CONTROL,
+                                         targetPositions=(self.finger_target,) * 2, forces=(self.finger_force,) * 2,
+                                         physicsClientId=c)
         for _ in range(self.substeps):
             pb.stepSimulation(physicsClientId=c)
         self.state.tick += 1
@@ -292,7 +314,9 @@ class World:
         true = self.true_pose()
         self.ekf.predict(self.config.odometry.measure(increment(self.state.prev_pose, true), self.rng))
         self.state.prev_pose = true
-        lms = self.layout.landmark_array()
+        if self._landmarks[0] is not self.layout:
+            self._landmarks = (self.layout, self.layout.landmark_array())
+        lms = self._landmarks[1]
         seen = self.config.landmarks.measure(true, lms, self.rng)
         self.ekf.correct_all(lms, seen)
         dist = self.person_distance(true)
@@ -345,7 +369,7 @@ class World:
         return wrench(self.config.cup_mass_kg, com, R, self.rng)
 
     def finger_width(self) -> float:
-        return float(sum(pb.getJointState(self.panda, f, physicsClientId=self.client)[0] for f in FINGERS))
+        return float(sum(s[0] for s in pb.getJointStates(self.panda, FINGERS, physicsClientId=self.client)))
 
     def finger_contacts(self, i: int) -> tuple[bool, bool]:
         """Whether each finger touches cup ``i``."""
@@ -364,18 +388,18 @@ class World:
         return -1
 
     def arm_error(self) -> float:
-        q = np.array([pb.getJointState(self.panda, j, physicsClientId=self.client)[0] for j in ARM_JOINTS])
-        return float(np.abs(q - self.arm_target).max())
+        q = [s[0] for s in pb.getJointStates(self.panda, ARM_JOINTS, physicsClientId=self.client)]
+        return max(abs(a - b) for a, b in zip(q, self.arm_target.tolist()))
 
     def arm_speed(self) -> float:
         """Fastest arm joint speed (rad/s)."""
-        return float(max(abs(pb.getJointState(self.panda, j, physicsClientId=self.client)[1]) for j in ARM_JOINTS))
+        return max(abs(s[1]) for s in pb.getJointStates(self.panda, ARM_JOINTS, physicsClientId=self.client))
 
     def truth(self, pose: np.ndarray | None = None) -> Truth:
         p = self.true_pose() if pose is None else pose
         return Truth((float(p[0]), float(p[1]), float(p[2])), self.people.present, self.people.intent,
                      self.people.utterance, self.people.gesture, self.state.held,
-                     tuple(tuple(float(v) for v in self.cup_position(i)) for i in range(len(self.cups))),
+                     tuple(pb.getBasePositionAndOrientation(b, physicsClientId=self.client)[0] for b in self.cups),
                      self.ambient.noise, self.ambient.occlusion, self.person_distance(p))
 
     # ---- actuators -------------------------------------------------------------------------
@@ -389,8 +413,8 @@ class World:
 
     def arm_hold(self) -> None:
         """Hold the arm where it is now."""
-        self.arm_target = np.array([pb.getJointState(self.panda, j, physicsClientId=self.client)[0]
-                                    for j in ARM_JOINTS])
+        self.arm_target = np.array([s[0] for s in pb.getJointStates(self.panda, ARM_JOINTS,
+                                                                    physicsClientId=self.client)])
         self.hand_target = self._line = None
 
     def arm_to(self, position: np.ndarray, yaw_rad: float, straight: bool = False) -> None:
