@@ -21,6 +21,7 @@ through the same queue, as on ZenohBus.
 
 from __future__ import annotations
 
+import functools
 import logging
 import threading
 from collections import deque
@@ -184,14 +185,21 @@ def publish_diagnostics(bus: Bus, stamp_ns: int) -> None:
 
 def check_publish(key: str, msg: Message | None) -> registry.Stream:
     """The stream of concrete ``key``; raise if ``msg`` is not its type (None: raw bytes)."""
+    stream = _publish_stream(key) if type(key) is str else _publish_stream.__wrapped__(key)
+    if msg is not None and type(msg) is not stream.kind:
+        raise TypeError(f"key '{key}' carries {stream.kind.__name__}, got {type(msg).__name__}")
+    return stream
+
+
+@functools.lru_cache(maxsize=4096)
+def _publish_stream(key: str) -> registry.Stream:
+    """The key checks of :func:`check_publish`, once per key (errors are raised, never cached)."""
     keyexpr.check(key)
     if not keyexpr.is_concrete(key):
         raise keyexpr.KeyExprError(f"cannot publish on '{key}': a key to publish on has no wildcards")
     stream = registry.stream_for(key)
     if stream.reply is not None:
         raise TypeError(f"key '{key}' is a queryable: call query(), not publish()")
-    if msg is not None and type(msg) is not stream.kind:
-        raise TypeError(f"key '{key}' carries {stream.kind.__name__}, got {type(msg).__name__}")
     return stream
 
 

@@ -160,6 +160,11 @@ class Localization(Message, frozen=True):
         self._check_finite("x_m", self.x_m)
         self._check_finite("y_m", self.y_m)
         self._check_finite("yaw_rad", self.yaw_rad)
+        if not _clearly_psd(self.covariance):
+            self._check_covariance()
+
+    def _check_covariance(self) -> None:
+        """The full test, with numpy (and the error naming what is wrong)."""
         c = np.asarray(self.covariance, dtype=float)
         if c.shape != (3, 3):
             self._fail("covariance", "must be 3x3", f"shape {c.shape}")
@@ -172,6 +177,45 @@ class Localization(Message, frozen=True):
         low = float(np.linalg.eigvalsh(c).min())
         if low < -tol:
             self._fail("covariance", "must be positive semi-definite", f"smallest eigenvalue {low:.3g}")
+
+
+def _clearly_psd(rows: object) -> bool:
+    """True if ``rows`` is a 3x3 tuple of floats that :meth:`Localization._check_covariance` accepts.
+
+    A fast path in pure Python (a numpy eigendecomposition costs ~25 us per message): finite,
+    symmetric within ``tol = SYMMETRY_TOLERANCE * max(1, max |C_ij|)``, and C + (tol/2) I has a
+    Cholesky factorisation with positive pivots, which proves lambda_min(C) > -tol/2; the
+    rounding of either test (~1e-16 ||C||) is far below the tol/2 margin, so whatever this
+    accepts the eigenvalue test accepts too. False means "not shown here": the full test decides.
+    """
+    if type(rows) is not tuple or len(rows) != 3:
+        return False
+    r0, r1, r2 = rows
+    if not (type(r0) is tuple and type(r1) is tuple and type(r2) is tuple
+            and len(r0) == 3 and len(r1) == 3 and len(r2) == 3):
+        return False
+    a, b, c = r0
+    d, e, f = r1
+    g, h, i = r2
+    values = (a, b, c, d, e, f, g, h, i)
+    for v in values:
+        if type(v) is not float or not math.isfinite(v):
+            return False
+    tol = SYMMETRY_TOLERANCE * max(1.0, max(abs(v) for v in values))
+    if abs(b - d) > tol or abs(c - g) > tol or abs(f - h) > tol:
+        return False
+    # LDL^T of the lower triangle (d, g, h: what eigvalsh reads) plus tol/2 on the diagonal
+    shift = 0.5 * tol
+    p0 = a + shift
+    if not p0 > 0.0:
+        return False
+    l10, l20 = d / p0, g / p0
+    p1 = e + shift - l10 * d
+    if not p1 > 0.0:
+        return False
+    l21 = (h - g * l10) / p1
+    p2 = i + shift - l20 * g - l21 * l21 * p1
+    return p2 > 0.0
 
 
 class Speech(Message, frozen=True):

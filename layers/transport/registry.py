@@ -152,6 +152,14 @@ def check_process(name: str) -> str:
 
 def full_key(ns: str, rel: str) -> str:
     """``{ns}/{rel}``: the key on the wire and the MCAP topic."""
+    if type(ns) is str and type(rel) is str:
+        return _full_key(ns, rel)
+    return _full_key.__wrapped__(ns, rel)
+
+
+@functools.lru_cache(maxsize=4096)
+def _full_key(ns: str, rel: str) -> str:
+    """The checks and the key, once per (namespace, key): errors are raised, never cached."""
     check_namespace(ns)
     keyexpr.check(rel)
     return f"{ns}/{rel}"
@@ -159,6 +167,13 @@ def full_key(ns: str, rel: str) -> str:
 
 def relative_key(ns: str, full: str) -> str:
     """Inverse of :func:`full_key`: strip ``{ns}/``; raise if ``full`` is outside ``ns``."""
+    if type(ns) is str and type(full) is str:
+        return _relative_key(ns, full)
+    return _relative_key.__wrapped__(ns, full)
+
+
+@functools.lru_cache(maxsize=4096)
+def _relative_key(ns: str, full: str) -> str:
     prefix = f"{check_namespace(ns)}/"
     if not full.startswith(prefix) or len(full) == len(prefix):
         raise UnknownKey(f"key '{full}' is not under namespace '{ns}'")

@@ -18,10 +18,17 @@ returns, and skips a cached value when a live sample on that key has already arr
 on a wildcard lost samples of plain publishers of the same session in 5-8 of 8 loopback
 trials, so they are not used.)
 
-Callbacks: Zenoh calls back from its own threads; this bus holds one re-entrant lock around
-every subscriber callback and queryable handler, so a node's callbacks never run concurrently
-(as on MemoryBus). A query whose key matches a queryable declared on the same bus is answered
-in the calling thread, so a callback may query its own process without deadlock.
+Callbacks, in order: zenoh-python runs each subscriber's Python callback on a thread of its
+own, so a process would see messages on different keys in either order (a skill goal and the
+status published after it), and a run would depend on thread scheduling. Here Zenoh's network
+thread only queues each sample (``indirect=False`` callbacks that do nothing else), and one
+delivery thread per bus runs every subscriber and liveliness callback in the order the samples
+arrived: one publisher's messages of one priority keep their order end to end. The delivery
+thread holds one re-entrant lock around each callback, as do queryable handlers, so a node's
+callbacks never run concurrently (as on MemoryBus); a callback may block (the sequencer's
+query to the reasoner), delaying only this process's later callbacks. A query whose key
+matches a queryable declared on the same bus is answered in the calling thread, so a callback
+may query its own process without deadlock.
 
 Latency: each payload carries its wall-clock send time (8 bytes, little-endian ns) as the
 Zenoh attachment; a receiver counts ``now - sent`` in its diagnostics (meaningful on one host,
@@ -33,6 +40,7 @@ from __future__ import annotations
 import ipaddress
 import json
 import logging
+import queue
 import re
 import socket
 import struct
@@ -166,8 +174,11 @@ def run_router(
             log.info("router interrupted")
 
 
+_STAMP = struct.Struct("<q")
+
+
 def _attachment() -> bytes:
-    return struct.pack("<q", time.time_ns())
+    return _STAMP.pack(time.time_ns())
 
 
 def _sent_ns(sample: zenoh.Sample) -> int | None:
@@ -175,7 +186,7 @@ def _sent_ns(sample: zenoh.Sample) -> int | None:
     if att is None:
         return None
     raw = att.to_bytes()
-    return struct.unpack("<q", raw)[0] if len(raw) == 8 else None
+    return _STAMP.unpack(raw)[0] if len(raw) == 8 else None
 
 
 class ZenohBus(SessionBase):
@@ -200,6 +211,8 @@ class ZenohBus(SessionBase):
         self._latest: dict[str, bytes] = {}
         self._local_queryables: list[tuple[str, Callable[[str, bytes], bytes]]] = []
         self._closed = False
+        self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._delivery: threading.Thread | None = None
         if config is None:
             config = zenoh_config(mode, connect, listen, config_file)
         try:
@@ -215,6 +228,9 @@ class ZenohBus(SessionBase):
     # -- publish / subscribe ----------------------------------------------------------------------
 
     def _publisher(self, key: str, stream: registry.Stream):
+        pub = self._publishers.get(key)       # declared once per key; the lock is for the first time
+        if pub is not None:
+            return pub
         with self._pub_lock:
             pub = self._publishers.get(key)
             if pub is None:
@@ -272,6 +288,30 @@ class ZenohBus(SessionBase):
 
         return self._subscribe(key, counted)
 
+    # -- delivery ------------------------------------------------------------------------------------
+
+    def _queued(self, callback: Callable[[zenoh.Sample], None]) -> "zenoh.handlers.Callback":
+        """A Zenoh handler that queues each sample for the delivery thread (module docstring)."""
+        with self._pub_lock:
+            if self._delivery is None:
+                self._delivery = threading.Thread(target=self._deliver_all, name=f"zenoh-delivery-{self.process}",
+                                                  daemon=True)
+                self._delivery.start()
+
+        def enqueue(sample: zenoh.Sample) -> None:
+            if not self._closed:
+                self._inbox.put((callback, sample))
+
+        return zenoh.handlers.Callback(enqueue, indirect=False)
+
+    def _deliver_all(self) -> None:
+        while True:
+            item = self._inbox.get()
+            if item is None or self._closed:
+                return
+            callback, sample = item
+            callback(sample)
+
     def _subscribe(self, key: str, deliver: Callable[[str, bytes], None]) -> Handle:
         full = self._full(key)
         live: set[str] = set()
@@ -290,7 +330,7 @@ class ZenohBus(SessionBase):
             except Exception:
                 log.exception("subscriber '%s' failed", full)
 
-        sub = self.session.declare_subscriber(full, on_sample)
+        sub = self.session.declare_subscriber(full, self._queued(on_sample))
         handle = self._keep(sub.undeclare)
         with self._lock:
             for rel, data in self._latched_values(full):
@@ -417,7 +457,7 @@ class ZenohBus(SessionBase):
             except Exception:
                 log.exception("liveliness callback failed")
 
-        sub = self.session.liveliness().declare_subscriber(f"{prefix}/*", on_sample, history=True)
+        sub = self.session.liveliness().declare_subscriber(f"{prefix}/*", self._queued(on_sample), history=True)
         return self._keep(sub.undeclare)
 
     # -- lifecycle ------------------------------------------------------------------------------------
@@ -431,6 +471,9 @@ class ZenohBus(SessionBase):
         if self._closed:
             return
         self._closed = True
+        self._inbox.put(None)                  # the delivery thread ends after the callback it runs
+        if self._delivery is not None and self._delivery is not threading.current_thread():
+            self._delivery.join(timeout=2.0)
         with self._lock:
             try:
                 for handle in reversed(self._handles):

@@ -5,8 +5,9 @@ from __future__ import annotations
 import math
 
 import msgspec
+import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import given, settings, strategies as st
 
 from layers.transport import messages as m
 
@@ -88,3 +89,17 @@ def test_normalised_weights_always_make_a_valid_belief(weights):
     states = tuple(f"s{i}" for i in range(len(probs)))
     b = m.Belief(stamp_ns=0, states=states, probs=probs)
     assert msgspec.json.decode(msgspec.json.encode(b), type=m.Belief) == b
+
+
+@settings(max_examples=300, deadline=None)
+@given(st.lists(st.floats(-1.0, 1.0), min_size=9, max_size=9), st.floats(-12.0, 6.0), st.integers(1, 3),
+       st.sampled_from((0.0, 1e-12, 1e-10, 1e-9, 2e-9)))
+def test_the_fast_covariance_test_accepts_only_what_the_eigenvalue_test_accepts(entries, log_scale, rank, nudge):
+    """Localization's pure-Python PSD test is a shortcut: what it accepts, numpy's must accept
+    (rank-deficient, just outside the cone, tiny and huge scales)."""
+    a = np.array(entries).reshape(3, 3)
+    a[:, rank:] = 0.0
+    c = a @ a.T * 10.0 ** log_scale - nudge * np.eye(3)
+    rows = tuple(tuple(float(v) for v in r) for r in c)
+    if m._clearly_psd(rows):
+        m.Localization(stamp_ns=0, x_m=0.0, y_m=0.0, yaw_rad=0.0, covariance=rows)._check_covariance()
