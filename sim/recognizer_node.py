@@ -20,8 +20,11 @@ what a report says does not depend on the timing of the run.
   latest conditions (``P(silence)`` high, lower in noise and at a distance). The simulated
   person's idle ``silence`` utterances (every few seconds) go through the full recogniser
   and may be heard as words, as on a real robot.
-- :class:`ActivityNode` publishes ``control/activity`` for every gesture the camera saw
-  (``seen``: every ``activity_period_s`` while MonitorHumanActivity runs), stamped with it.
+- :class:`ActivityNode` publishes ``control/activity`` on every tick too: for each
+  gesture the camera saw since the last tick (``seen``: every ``activity_period_s`` while
+  MonitorHumanActivity runs), the recogniser's distribution; on a tick without one, a report
+  with ``seen=False`` and the recogniser's prior (no evidence). Every report is stamped with the
+  tick it is published at, so the filter can wait for it (layers/filter/schedule.py).
 
 A truth label the recogniser does not know is counted in diagnostics (reason ``unknown
 label``) and skipped; a kb whose vocabulary differs from the recognisers' is refused earlier,
@@ -131,24 +134,41 @@ class SpeechNode(_Recognizing):
 
 
 class ActivityNode(_Recognizing):
-    """Truth gestures in, an ``Activity`` distribution out for each one the camera saw."""
+    """Truth gestures in, one or more ``Activity`` reports per tick (robot pose truth) out."""
 
     name = "activity"
 
     def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None) -> None:
         super().__init__(recognizer or activity_recognizer(), seed, ACTIVITY_STREAM)
+        self._pending: list[TruthGesture] = []
+        self._last_tick_ns = -1
 
     def start(self, bus: Bus) -> None:
         self.bus = bus
-        self._handles = [bus.subscribe("sim/truth/gesture", TruthGesture, self._on_gesture)]
+        self._handles = [bus.subscribe("sim/truth/gesture", TruthGesture, self._on_gesture),
+                         bus.subscribe("sim/truth/robot_pose", TruthRobotPose, self._on_tick)]
 
     def _on_gesture(self, g: TruthGesture) -> None:
-        if not g.seen:
+        if g.seen:
+            self._pending.append(g)
+
+    def _on_tick(self, pose: TruthRobotPose) -> None:
+        now = pose.stamp_ns
+        if now <= self._last_tick_ns:          # time went back
             return
-        seen = self._recognize("sim/truth/gesture", g.gesture, activity_features(g.distance_m, g.occlusion))
-        if seen is not None:
-            self.bus.publish("control/activity", Activity(stamp_ns=g.stamp_ns, activities=tuple(seen),
-                                                          probs=tuple(seen.values())))
+        self._last_tick_ns = now
+        due = [g for g in self._pending if g.stamp_ns <= now]
+        self._pending = [g for g in self._pending if g.stamp_ns > now]
+        reports = []
+        for g in due:
+            seen = self._recognize("sim/truth/gesture", g.gesture, activity_features(g.distance_m, g.occlusion))
+            if seen is not None:
+                reports.append((seen, True))
+        if not reports:
+            reports.append((self.recognizer.nbest(self.recognizer.prior), False))
+        for dist, looked in reports:
+            self.bus.publish("control/activity", Activity(stamp_ns=now, activities=tuple(dist),
+                                                          probs=tuple(dist.values()), seen=looked))
             self.published += 1
 
 

@@ -251,9 +251,11 @@ class FeatureTracker:
         """The speech recogniser's n-best list (see :meth:`on_labels`)."""
         return self.on_labels("speech", stamp_ns, utterances, probs, heard)
 
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> np.ndarray:
-        """The activity recogniser's distribution (see :meth:`on_labels`)."""
-        return self.on_labels("activity", stamp_ns, activities, probs)
+    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
+                    seen: bool = True) -> np.ndarray:
+        """The activity recogniser's distribution (see :meth:`on_labels`; ``seen=False``: the
+        camera did not look at the person in this period)."""
+        return self.on_labels("activity", stamp_ns, activities, probs, seen)
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None:
         """A wrist wrench ``(fx, fy, fz, tx, ty, tz)`` (N, N m): Bayes' rule on holding."""
@@ -359,7 +361,8 @@ class Mode(Protocol):
     def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
                   heard: bool = True) -> None: ...
 
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> None: ...
+    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
+                    seen: bool = True) -> None: ...
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None: ...
 
@@ -384,8 +387,9 @@ class FpomdpMode:
                   heard: bool = True) -> None:
         self.tracker.on_labels("speech", stamp_ns, utterances, probs, heard)
 
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> None:
-        self.tracker.on_labels("activity", stamp_ns, activities, probs)
+    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
+                    seen: bool = True) -> None:
+        self.tracker.on_labels("activity", stamp_ns, activities, probs, seen)
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None:
         self.tracker.on_force_torque(stamp_ns, wrench)
@@ -465,8 +469,11 @@ class PomdpMode:
                   heard: bool = True) -> None:
         self._record("speech", stamp_ns, self.tracker.on_labels("speech", stamp_ns, utterances, probs, heard))
 
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float]) -> None:
-        self._record("activity", stamp_ns, self.tracker.on_labels("activity", stamp_ns, activities, probs))
+    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
+                    seen: bool = True) -> None:
+        p = self.tracker.on_labels("activity", stamp_ns, activities, probs, seen)
+        if seen:  # a camera that did not look observed nothing (speech's "heard nothing" is silence)
+            self._record("activity", stamp_ns, p)
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None:
         self.tracker.on_force_torque(stamp_ns, wrench)  # the classic model has no holding observation

@@ -13,7 +13,7 @@
 
 Inputs are not applied as they arrive but at the tick their stamp falls in, in stamp order
 (:mod:`layers.filter.schedule`: a tick waits for the 20 Hz measurements stamped up to it;
-activity reports and executed actions count from the tick after their stamp), so the result
+executed actions count from the tick after their stamp), so the result
 does not depend on the order in which messages of different processes arrive, and a recording
 reproduces it (``layers replay FILE --check``).
 
@@ -111,7 +111,7 @@ class FilterNode(Node):
 
     def _on_activity(self, m: Activity) -> None:
         self._input("control/activity", m.stamp_ns,
-                    lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs))
+                    lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs, m.seen))
 
     def _on_force_torque(self, m: ForceTorque) -> None:
         def refuse() -> None:

@@ -9,13 +9,14 @@ filter that applied each input on arrival would then not be reproducible from a 
 the *stamps* of the inputs only:
 
 - **periodic** streams (:data:`PERIODIC`: localisation and force-torque from the simulator,
-  speech from its recogniser, one report per clock tick, DESIGN.md "Measurements are published
-  at 20 Hz") are applied at the first tick ``T >= stamp``; a tick ``T`` waits until every
-  periodic stream it *expects* has delivered a message stamped ``>= T`` (each stream's messages
-  arrive in order), so none of them can miss its tick;
-- **sporadic** inputs (activity reports, executed actions) cannot be waited for: they are
-  applied at the first tick ``T > stamp``, a tick later, by which time they have arrived (the
-  simulator does not start tick ``T + 1`` before the filter's belief of ``T``);
+  speech and activity from their recognisers, each at least one report per clock tick,
+  DESIGN.md "Measurements are published at 20 Hz") are applied at the first tick
+  ``T >= stamp``; a tick ``T`` waits until every periodic stream it *expects* has delivered a
+  message stamped ``>= T`` (each stream's messages arrive in order), so none of them can miss
+  its tick;
+- **sporadic** inputs (executed actions) cannot be waited for: they are applied at the first
+  tick ``T > stamp``, a tick later, by which time they have arrived (the simulator does not
+  start tick ``T + 1`` before the filter's belief of ``T``);
 - the inputs due at a tick are applied in the order ``(stamp, stream rank, arrival)``, where the
   rank is the order of :data:`RANK`, then the tick is made.
 
@@ -35,8 +36,8 @@ from typing import Any
 
 log = logging.getLogger(__name__)
 
-PERIODIC = ("control/localization", "control/force_torque", "control/speech")
-SPORADIC = ("control/activity", "sequencer/executed")
+PERIODIC = ("control/localization", "control/force_torque", "control/speech", "control/activity")
+SPORADIC = ("sequencer/executed",)
 RANK = {key: i for i, key in enumerate(PERIODIC + SPORADIC)}
 
 

@@ -237,10 +237,14 @@ class Speech(Message, frozen=True):
 
 
 class Activity(Message, frozen=True):
-    """A distribution over human activities: ``activities[i]`` with ``probs[i]``."""
+    """A distribution over human activities: ``activities[i]`` with ``probs[i]``.
+
+    ``seen`` says whether the camera looked at the person in this period; a report with
+    ``seen=False`` (the recogniser's prior: no evidence) keeps the stream alive, one per tick."""
 
     activities: tuple[str, ...]
     probs: tuple[float, ...]
+    seen: bool = True
 
     def check(self) -> None:
         self._check_distribution("activities", self.activities, "probs", self.probs)

@@ -466,3 +466,21 @@ def test_a_report_without_an_utterance_only_keeps_the_stream_alive():
     dialogue = [m.tick(0)[0].state["dialogue"] for m in (quiet, heard, none)]
     assert dialogue[0] == dialogue[2]
     assert dialogue[1]["cup_a"] > 2 * dialogue[2]["cup_a"]
+
+
+def test_an_activity_report_the_camera_did_not_see_is_no_evidence():
+    """Activity is reported every tick; one with ``seen=False`` is the recogniser's prior and
+    must leave the activity filter predicting (fpomdp) and be no observation (pomdp)."""
+    from layers import kb
+    from layers.filter import features, modes
+
+    sc = kb.load(kb.find("waiter"))
+    ff = features.build(sc)
+    blind, looked, none = (modes.make("fpomdp", ff) for _ in range(3))
+    blind.on_activity(0, ("idle", "leave"), (0.9, 0.1), seen=False)
+    looked.on_activity(0, ("idle", "leave"), (0.9, 0.1), seen=True)
+    activity = [m.tick(0)[0].state["activity"] for m in (blind, looked, none)]
+    assert activity[0] == activity[2] and activity[1] != activity[2]
+    classic = modes.make("pomdp", ff, kb.compile_model(sc)[0])
+    classic.on_activity(0, ("idle", "leave"), (0.9, 0.1), seen=False)
+    assert classic.observation(0, 50_000_000)[[s.name for s in ff.sources].index("activity")] is None

@@ -24,7 +24,7 @@ COV = ((0.01, 0.0, 0.0), (0.0, 0.01, 0.0), (0.0, 0.0, 0.01))
 
 def _groups(seed: int) -> list[list[tuple[str, object]]]:
     """Per tick T, what the processes publish for it: the simulator's measurements and clock, the
-    speech report stamped T, and sporadic activity reports and executed actions stamped T."""
+    speech and activity reports stamped T, and sporadic executed actions stamped T."""
     rng = random.Random(seed)
     out = []
     for k in range(1, TICKS + 1):
@@ -39,6 +39,9 @@ def _groups(seed: int) -> list[list[tuple[str, object]]]:
         if k % 3 == 0:
             q = rng.uniform(0.5, 0.95)
             g.append(("control/activity", Activity(stamp_ns=t, activities=("idle", "leave"), probs=(q, 1.0 - q))))
+        else:  # the camera did not look: the recogniser's prior, every tick
+            g.append(("control/activity", Activity(stamp_ns=t, activities=("idle", "leave"), probs=(0.5, 0.5),
+                                                   seen=False)))
         if k % 8 == 0:
             g.append(("sequencer/executed", Executed(stamp_ns=t, action="ask_want_cup", start_ns=t - 4 * TICK,
                                                      end_ns=t, outcome="succeeded")))

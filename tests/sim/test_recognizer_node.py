@@ -110,7 +110,7 @@ def test_silence_is_kept_when_the_list_is_cut():
     assert s.utterances == ("want", "no", "silence") and s.probs == (0.7, 0.3, 0.0)
 
 
-def test_activity_only_for_what_the_camera_saw():
+def test_activity_every_tick_a_distribution_for_what_the_camera_saw_else_the_prior():
     bus = MemoryBus()
     node = ActivityNode(seed=2)
     node.start(bus.peer("activity"))
@@ -123,15 +123,21 @@ def test_activity_only_for_what_the_camera_saw():
         seen = k % 2 == 0
         sim.publish("sim/truth/gesture", TruthGesture(stamp_ns=k * TICK, human="person", gesture=g,
                                                       distance_m=1.5, occlusion=0.05, seen=seen))
+        tick(sim, k)
         if seen:
             truth.append((k * TICK, g))
-    assert [a.stamp_ns for a in out] == [t for t, _ in truth]
+    assert [a.stamp_ns for a in out] == [k * TICK for k in range(1, 201)]      # 20 Hz, one per tick
     assert all(np.isclose(sum(a.probs), 1.0) for a in out)
-    right = sum(a.activities[0] == g for a, (_, g) in zip(out, truth))
+    looked = [a for a in out if a.seen]
+    assert [a.stamp_ns for a in looked] == [t for t, _ in truth]
+    right = sum(a.activities[0] == g for a, (_, g) in zip(looked, truth))
     assert right >= 0.8 * len(truth)       # at the camera's best range, hardly occluded
+    blind = [a for a in out if not a.seen]  # no look, no evidence: the recogniser's (uniform) prior
+    assert len(blind) == 100 and all(np.allclose(a.probs, 1 / len(ACTIVITY_LABELS)) for a in blind)
     node.close()
     sim.publish("sim/truth/gesture", TruthGesture(stamp_ns=0, human="person", gesture="wave", seen=True))
-    assert len(out) == len(truth)           # closed: subscriptions gone
+    tick(sim, 201)
+    assert len(out) == 200                  # closed: subscriptions gone
 
 
 def test_factories_read_the_flags_and_check_the_kb_vocabulary(tmp_path):
