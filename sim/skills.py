@@ -32,9 +32,12 @@ from layers.control.skills import Param, SkillFeedback, SkillResult, SkillServer
 from sim.forcetorque import held_mass
 from sim.localization import wrap_float
 from sim.people import ROBOT_UTTERANCES
-from sim.world import CUP_HEIGHT_M, PANDA_MOUNT, World
+from sim.world import CUP_HEIGHT_M, CUP_RADIUS_M, PANDA_MOUNT, World
 
 log = logging.getLogger(__name__)
+
+CUP_CLEARANCE_M = 2 * CUP_RADIUS_M + 0.04
+"""PlaceObject puts a cup no nearer than this (centre to centre) to a cup already on the surface."""
 
 
 class SimSkill:
@@ -295,15 +298,30 @@ class PlaceObject(_ArmSkill):
                 self.cup = w.state.held
                 base, yaw = self.arm_base()
                 ahead = np.array([math.cos(yaw), math.sin(yaw)])
-                # the nearest point straight ahead, 0.45-0.60 m from the arm, 6 cm inside a surface
-                spot, name = base + 0.45 * ahead, None
-                for reach in (0.45, 0.50, 0.55, 0.60):
-                    p = base + reach * ahead
-                    inside = [n for n, f in L.furniture.items() if f.contains(*p, margin=-0.06)]
-                    if inside:
+                side = np.array([-ahead[1], ahead[0]])
+                # the nearest point in front, 0.45-0.60 m from the arm (straight ahead first, then up
+                # to 0.2 m aside), 6 cm inside a surface and clear of the cups already standing there
+                others = [w.cup_position(i)[:2] for i in range(len(w.cups)) if i != w.state.held]
+                spot, name, crowded = base + 0.45 * ahead, None, None
+                for lateral in (0.0, 0.1, -0.1, 0.2, -0.2):
+                    for reach in (0.45, 0.50, 0.55, 0.60):
+                        p = base + reach * ahead + lateral * side
+                        inside = [n for n, f in L.furniture.items() if f.contains(*p, margin=-0.06)]
+                        if not inside:
+                            continue
+                        f = L.furniture[inside[0]]
+                        p = np.clip(p, [f.x_m - f.size_x_m / 2 + 0.08, f.y_m - f.size_y_m / 2 + 0.08],
+                                    [f.x_m + f.size_x_m / 2 - 0.08, f.y_m + f.size_y_m / 2 - 0.08])
+                        if any(np.hypot(*(p - q)) < CUP_CLEARANCE_M for q in others):
+                            crowded = crowded or inside[0]
+                            continue
                         spot, name = p, inside[0]
                         break
+                    if name is not None:
+                        break
                 want = self.p["location"]
+                if name is None and crowded is not None and want in ("here", crowded):
+                    return SkillResult(False, f"no free spot on '{crowded}' within reach: cups stand there")
                 if name is None or (want != "here" and name != want):
                     where = f"'{name}'" if name else "no surface"
                     return SkillResult(False, f"{where} within reach in front of the arm, expected "
@@ -351,6 +369,8 @@ class PlaceObject(_ArmSkill):
                     return SkillResult(False, f"the cup did not stay on {self.where} (it is at "
                                               f"({p[0]:.2f}, {p[1]:.2f}, {p[2]:.2f}))")
                 served = self.where in ("table_a", "table_b") and w.people.deliver(self.where[-1])
+                if served:
+                    w.served(self.cup)
                 return SkillResult(True, "", {"x_m": p[0], "y_m": p[1], "delivered": float(served)})
         return SkillFeedback(self.k / len(self.phases), self.phase())
 

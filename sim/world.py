@@ -22,7 +22,9 @@ infinite ground plane, and the arm's upper links have no contacts: the same bodi
 Actuators for the skills (:mod:`sim.skills`): :meth:`World.drive` (wheel speeds from (v, w)),
 :meth:`World.arm_to` (IK to a hand pose), :meth:`World.grip` (finger width and force),
 :meth:`World.attach` / :meth:`World.detach` and :meth:`World.say`. The grasp is physical up to
-the contact check; then the cup is fixed to the hand (see :mod:`sim.skills`).
+the contact check; then the cup is fixed to the hand (see :mod:`sim.skills`). A person served
+(:meth:`World.served`) takes the cup when they leave, and a clean one appears on a free slot of
+the counter, so the cafeteria does not run out of cups.
 """
 
 from __future__ import annotations
@@ -138,6 +140,7 @@ class _State:
     attach_cid: int = -1
     last_activity_s: float = 0.0
     prev_pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    served: list[int] = field(default_factory=list)   # cups delivered to the person now there
 
 
 class World:
@@ -309,6 +312,8 @@ class World:
             pb.stepSimulation(physicsClientId=c)
         self.state.tick += 1
         events = tuple(self.people.step(self.dt))
+        if any(e.kind == "leave" and e.value == "served" for e in events):
+            self._restock()
         self.ambient.step(self.dt, self.rng)
         self._show_person()
         true = self.true_pose()
@@ -476,6 +481,22 @@ class World:
         if self.state.attach_cid >= 0:
             pb.removeConstraint(self.state.attach_cid, physicsClientId=self.client)
         self.state.attach_cid, self.state.held = -1, -1
+
+    def served(self, i: int) -> None:
+        """Cup ``i`` was delivered to the person: they take it when they leave (:meth:`_restock`)."""
+        self.state.served.append(i)
+
+    def _restock(self) -> None:
+        """A served person leaves with their cup; a clean one appears on a free slot of the
+        layout's cups (the counter), so the cafeteria never runs out."""
+        for i in self.state.served:
+            others = [self.cup_position(j)[:2] for j in range(len(self.cups)) if j != i]
+            for x, y in self.layout.cups:
+                if all(np.hypot(x - q[0], y - q[1]) > 2 * CUP_RADIUS_M for q in others):
+                    top = self.layout.furniture[self.layout.furniture_at(x, y)].height_m
+                    self.move_cup(i, (x, y, top + CUP_HEIGHT_M / 2 + 0.001))
+                    break
+        self.state.served.clear()
 
     def move_cup(self, i: int, position: tuple[float, float, float]) -> None:
         """Put cup ``i`` somewhere else (a test, or a person moving it)."""

@@ -85,8 +85,32 @@ def test_deliver_to_table_a_serves_the_person():
         s = run(w, srv, "PlaceObject", {"location": "table_a"})
         assert s.state is SkillState.SUCCEEDED, s.reason
         assert s.values["delivered"] == 1.0
+        cup = int(np.argmin([np.hypot(*(w.cup_position(i)[:2] - (s.values["x_m"], s.values["y_m"])))
+                             for i in range(len(w.cups))]))
         leave = [e for _ in range(40) for e in w.tick().events if e.kind == "leave"]
         assert [e.value for e in leave] == ["served"]
+        # they took the cup with them; a clean one stands on the counter again
+        assert w.layout.furniture_at(*w.cup_position(cup)[:2]) == "counter" and w.cup_position(cup)[2] > 0.6
+
+
+def test_a_cup_is_placed_beside_one_standing_where_it_would_go_not_on_it():
+    with at("counter") as w:
+        srv = skill_server(w)
+        assert run(w, srv, "GraspObject").state is SkillState.SUCCEEDED
+        cup = w.state.held
+        other = 1 - cup
+        assert run(w, srv, "DriveToPos", {"target": "table_a"}).state is SkillState.SUCCEEDED
+        assert run(w, srv, "PlaceObject", {"location": "table_a"}).state is SkillState.SUCCEEDED
+        spot = w.cup_position(cup).copy()                      # where a cup goes from this pose
+        assert run(w, srv, "GraspObject").state is SkillState.SUCCEEDED and w.state.held == cup
+        w.move_cup(other, tuple(spot))                         # another cup stands there now
+        s = run(w, srv, "PlaceObject", {"location": "table_a"})
+        assert s.state is SkillState.SUCCEEDED, s.reason
+        for _ in range(40):
+            w.tick()
+        a, b = w.cup_position(cup), w.cup_position(other)
+        assert all(w.layout.furniture_at(*p[:2]) == "table_a" and p[2] > 0.6 for p in (a, b))  # both stand
+        assert np.hypot(*(a[:2] - b[:2])) >= 2 * 0.025 + 0.03
 
 
 def test_speak_reaches_the_person_and_monitor_turns_the_camera_on():
