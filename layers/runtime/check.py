@@ -229,19 +229,17 @@ def compare_decisions(rows: Sequence[Row], decide: Decide, tolerance: float = TO
                       result: CheckResult | None = None) -> CheckResult:
     """Recompute each recorded decision from the recorded belief it names (module doc)."""
     result = result or CheckResult()
-    beliefs: dict[int, Belief] = {}
     key = DECISION
     result.compared.setdefault(key, 0)
-    for _, rel, data in _selected(rows, ("filter/belief", DECISION)):
-        if rel == "filter/belief":
-            b = codec.decode(data, Belief)
-            beliefs[b.stamp_ns] = b
-            continue
+    # the belief may be recorded after the decision made on it: the decision travels at a higher
+    # priority and can overtake the belief on its way to the recorder
+    beliefs = {b.stamp_ns: b for b in (codec.decode(d, Belief) for _, _, d in _selected(rows, ("filter/belief",)))}
+    for _, rel, data in _selected(rows, (DECISION,)):
         rec = codec.decode(data, Decision)
         belief = beliefs.get(rec.belief_stamp_ns)
         if belief is None:
             result.divergence = Divergence(key, rec.stamp_ns, f"no recorded belief stamped {rec.belief_stamp_ns} "
-                                           "before this decision", _short(rec), "-")
+                                           "for this decision", _short(rec), "-")
             return result
         action, value = decide(belief.states, belief.probs)
         d = abs(float(value) - rec.value)

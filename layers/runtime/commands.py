@@ -35,6 +35,7 @@ EPILOG_DEMO = """example:
 EPILOG_RECORD = """examples:
   layers record run.mcap --connect tcp/127.0.0.1:7447
   layers record run.mcap --exclude 'diagnostics/*' --split-size 100
+  layers record run.mcap --meta scenario=waiter --meta controller=pomdp   (then replay --check needs no flags)
 """
 EPILOG_REPLAY = """examples:
   layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447
@@ -240,7 +241,7 @@ def cmd_record(args: argparse.Namespace) -> int:
     for flag, value in (("--split-size", args.split_size), ("--split-duration", args.split_duration)):
         if value is not None:
             argv += [flag, str(value)]
-    for flag in ("connect", "listen"):
+    for flag in ("connect", "listen", "meta"):
         for v in getattr(args, flag) or ():
             argv += [f"--{flag}", v]
     for flag in ("zenoh_config", "mode"):
@@ -395,6 +396,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     rec.add_argument("--split-size", type=float, metavar="MB", help="start a new file every MB megabytes")
     rec.add_argument("--split-duration", type=float, metavar="S",
                      help="start a new file every S seconds of simulated time")
+    rec.add_argument("--meta", action="append", metavar="KEY=VALUE",
+                     help="describe the run in the file's metadata (repeatable), e.g. scenario=waiter controller=pomdp")
     zenoh_bus.add_arguments(rec)
     rec.set_defaults(func=cmd_record)
 

@@ -53,6 +53,9 @@ class RecorderNode(Node):
     """
 
     name = "recorder"
+    ordered_delivery = False
+    """One subscription (in order by itself): zenoh-python's own callback thread is faster than
+    the bus's ordered delivery (layers.transport.zenoh_bus)."""
 
     def __init__(
         self, path: str | Path, include: Sequence[str] = ("**",), exclude: Sequence[str] = (),

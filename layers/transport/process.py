@@ -213,7 +213,7 @@ def run_process(node: Node, args, process: str | None = None, stop: threading.Ev
     configure_zenoh_log(bool(getattr(args, "verbose", False)))
     stop = stop or threading.Event()
     with Signals(stop, restore_signals):
-        bus = zenoh_bus.open_bus(args, process)
+        bus = zenoh_bus.open_bus(args, process, ordered=getattr(node, "ordered_delivery", True))
         try:
             log.info("process '%s' running (namespace '%s')", process, bus.namespace)
             finished = serve(node, bus, stop, process)

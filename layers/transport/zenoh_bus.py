@@ -23,7 +23,10 @@ own, so a process would see messages on different keys in either order (a skill 
 status published after it), and a run would depend on thread scheduling. Here Zenoh's network
 thread only queues each sample (``indirect=False`` callbacks that do nothing else), and one
 delivery thread per bus runs every subscriber and liveliness callback in the order the samples
-arrived: one publisher's messages of one priority keep their order end to end. The delivery
+arrived: one publisher's messages of one priority keep their order end to end. That costs a
+second GIL acquisition per sample; a bus opened with ``ordered=False`` keeps zenoh-python's own
+thread per subscriber (the recorder does: it has one subscription, which is in order anyway,
+and takes about 1.7x more messages per second so). The delivery
 thread holds one re-entrant lock around each callback, as do queryable handlers, so a node's
 callbacks never run concurrently (as on MemoryBus); a callback may block (the sequencer's
 query to the reasoner), delaying only this process's later callbacks. A query whose key
@@ -199,9 +202,10 @@ class ZenohBus(SessionBase):
     def __init__(
         self, process: str, namespace: str = registry.DEFAULT_NAMESPACE, mode: Mode | None = None,
         connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,
-        config_file: str | Path | None = None, config: zenoh.Config | None = None,
+        config_file: str | Path | None = None, config: zenoh.Config | None = None, ordered: bool = True,
     ) -> None:
         self.namespace = registry.check_namespace(namespace)
+        self.ordered = ordered
         self.process = registry.check_process(process)
         self.diagnostics = DiagnosticCounters(process)
         self._lock = threading.RLock()
@@ -290,8 +294,11 @@ class ZenohBus(SessionBase):
 
     # -- delivery ------------------------------------------------------------------------------------
 
-    def _queued(self, callback: Callable[[zenoh.Sample], None]) -> "zenoh.handlers.Callback":
-        """A Zenoh handler that queues each sample for the delivery thread (module docstring)."""
+    def _queued(self, callback: Callable[[zenoh.Sample], None]):
+        """A Zenoh handler that queues each sample for the delivery thread (module docstring);
+        unordered, ``callback`` itself (zenoh-python runs it on a thread of its own)."""
+        if not self.ordered:
+            return callback
         with self._pub_lock:
             if self._delivery is None:
                 self._delivery = threading.Thread(target=self._deliver_all, name=f"zenoh-delivery-{self.process}",
@@ -505,10 +512,10 @@ def add_arguments(parser, default_mode: Mode | None = None) -> None:
                    help="Zenoh session mode (default: from --zenoh-config, else client)")
 
 
-def open_bus(args, process: str) -> ZenohBus:
+def open_bus(args, process: str, ordered: bool = True) -> ZenohBus:
     """A :class:`ZenohBus` for ``process`` from the flags of :func:`add_arguments`."""
     return ZenohBus(process, namespace=args.namespace, mode=args.mode, connect=args.connect,
-                    listen=args.listen, config_file=args.zenoh_config)
+                    listen=args.listen, config_file=args.zenoh_config, ordered=ordered)
 
 
 def wait_for(predicate: Callable[[], bool], timeout_s: float = 5.0, poll_s: float = 0.01) -> bool:

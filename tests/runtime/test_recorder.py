@@ -101,7 +101,7 @@ def test_bad_split_flag(tmp_path):
 
 def test_record_and_info_over_a_real_router(spawn, router, client, tmp_path):
     out = tmp_path / "out.mcap"
-    recorder = spawn("record", str(out), "--exclude", "diagnostics/*", "--connect", router)
+    recorder = spawn("record", str(out), "--exclude", "diagnostics/*", "--meta", "scenario=waiter", "--connect", router)
     assert wait_for(lambda: "recorder" in client.alive(), 15.0), recorder.output
     for i in range(30):
         client.publish("clock", m.Clock(stamp_ns=i * 100_000_000))
@@ -126,6 +126,7 @@ def test_record_and_info_over_a_real_router(spawn, router, client, tmp_path):
         "robot/clock": ("Clock", 30), "robot/control/skill/drive/status": ("SkillStatus", 30)}
     assert d["duration_s"] == pytest.approx(2.9)
     assert d["channels"][0]["rate_hz"] == pytest.approx(30 / 2.9)
+    assert d["run"] == {"scenario": "waiter"}
 
 
 def test_sigkill_loses_at_most_the_last_second(spawn, router, client, tmp_path):

@@ -163,6 +163,32 @@ def test_callbacks_never_run_concurrently(buses):
     assert overlaps[0] == 1
 
 
+@pytest.mark.parametrize("ordered", [True, False])
+def test_messages_on_different_keys_are_delivered_in_the_order_published(endpoint, ordered):
+    """One publisher, one priority, two keys, two subscriptions: the ordered bus delivers in the
+    published order (zenoh-python alone runs each subscription on its own thread, and does not)."""
+    a = ZenohBus("alpha", namespace="t", connect=[endpoint])
+    b = ZenohBus("beta", namespace="t", connect=[endpoint], ordered=ordered)
+    try:
+        seen: list[tuple[str, int]] = []
+        b.subscribe("sim/truth/utterance", m.TruthUtterance, lambda u: seen.append(("u", u.stamp_ns)))
+        b.subscribe("sim/truth/robot_pose", m.TruthRobotPose, lambda p: seen.append(("p", p.stamp_ns)))
+        settle(a, b)
+        sent = []
+        for i in range(1, 401):
+            a.publish("sim/truth/utterance", m.TruthUtterance(stamp_ns=i, human="person", utterance="yes"))
+            a.publish("sim/truth/robot_pose", m.TruthRobotPose(stamp_ns=i, x_m=0.0, y_m=0.0, yaw_rad=0.0))
+            sent += [("u", i), ("p", i)]
+        assert wait_for(lambda: len(seen) == len(sent), 10.0)
+        if ordered:
+            assert seen == sent
+        else:
+            assert sorted(seen) == sorted(sent)  # all there; the order is the threads' (often not sent)
+    finally:
+        b.close()
+        a.close()
+
+
 def test_late_joiner_receives_latched_belief(endpoint):
     with ZenohBus("filter", namespace="t", connect=[endpoint]) as filt, \
             ZenohBus("witness", namespace="t", connect=[endpoint]) as witness:
