@@ -127,12 +127,12 @@ def score(path: Path) -> dict:
             for f in ff.features:
                 p = np.array([feats[t][f][cats[t][f]] for t in sorted(cats) if t in feats])
                 top = np.array([max(feats[t][f], key=feats[t][f].get) == cats[t][f] for t in sorted(cats) if t in feats])
-                out[f"feature_{f}"] = {"log_loss": float(-np.log(np.maximum(p, FLOOR)).mean()),
+                out[f"feature_{f}"] = {"log_loss": float(-np.log(np.clip(p, FLOOR, 1.0)).mean()),
                                        "top1": float(top.mean())}
         for name, stamps in (("all", sorted(truth)), ("decisions", decided)):
             pairs = [(beliefs[t], truth[t]) for t in stamps if truth.get(t) is not None and t in beliefs]
             p = np.array([b[s] for b, s in pairs])
-            loss = -np.log(np.maximum(p, FLOOR))
+            loss = -np.log(np.clip(p, FLOOR, 1.0))
             top = np.array([int(np.argmax(b)) == s for b, s in pairs])
             out[f"{mode}_{name}"] = {"n": len(pairs), "log_loss": float(loss.mean()),
                                      "ci95": float(1.96 * loss.std(ddof=1) / np.sqrt(len(loss))) if len(loss) > 1 else 0.0,

@@ -282,6 +282,8 @@ class SimNode(Driver):
                 more = self.step()
                 k += 1
                 if not more:
+                    if self.rate is None:  # the last tick is answered too, so a run ends the same way
+                        self.wait_for_consumers(self.clock_ns, stop)
                     log.info("sim: %.1f s of simulated time done", self.clock_ns * 1e-9)
                     break
                 if self.rate is None:

@@ -196,11 +196,11 @@ def test_rate_max_waits_for_the_sequencer_s_status_of_the_tick_too(waiter):
     sim_bus = bus.peer("sim")
     node.run(sim_bus, threading.Event())
     assert len(clocks) == 12
-    assert node.belief_timeouts == 5                # ticks 2, 4, ... 10 had no status (the 12th ends the run)
-    assert sim_bus.diagnostics.rejected.get("sequencer/status: sequencer wait timeout", 0) == 5
+    assert node.belief_timeouts == 6                # ticks 2, 4, ... 12 had no status (the last is waited for too)
+    assert sim_bus.diagnostics.rejected.get("sequencer/status: sequencer wait timeout", 0) == 6
 
 
-@pytest.mark.parametrize("filter_, timeouts", [("answers", 0), ("silent", 11), ("none", 0)])
+@pytest.mark.parametrize("filter_, timeouts", [("answers", 0), ("silent", 12), ("none", 0)])
 def test_rate_max_waits_for_the_belief_of_the_previous_tick(waiter, filter_, timeouts):
     bus = MemoryBus()
     if filter_ != "none":
