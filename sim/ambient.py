@@ -9,6 +9,7 @@ clipped to [0, 1]; ``theta`` is the reversion rate (1/s), so the correlation tim
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -21,9 +22,9 @@ class OrnsteinUhlenbeck:
     sigma: float = 0.08
 
     def step(self, x: float, dt: float, rng: np.random.Generator) -> float:
-        a = np.exp(-self.theta * dt)
-        sd = self.sigma * np.sqrt((1.0 - a * a) / (2.0 * self.theta))
-        return float(np.clip(self.mu + (x - self.mu) * a + sd * rng.standard_normal(), 0.0, 1.0))
+        a = math.exp(-self.theta * dt)          # scalars: math, not numpy (this runs twice a tick)
+        sd = self.sigma * math.sqrt((1.0 - a * a) / (2.0 * self.theta))
+        return min(1.0, max(0.0, self.mu + (x - self.mu) * a + sd * float(rng.standard_normal())))
 
 
 @dataclass

@@ -23,7 +23,10 @@ def wrench(mass_kg: float, com_m: np.ndarray, R_sensor_to_world: np.ndarray, rng
     r = np.asarray(com_m, dtype=float)
     tau = (r[1] * f[2] - r[2] * f[1], r[2] * f[0] - r[0] * f[2], r[0] * f[1] - r[1] * f[0])
     out = np.array((f[0], f[1], f[2], *tau))
-    return out + rng.normal(0.0, (sigma_force_n,) * 3 + (sigma_torque_nm,) * 3)
+    noise = rng.standard_normal(6)            # the draws of rng.normal(0, sigmas), a third of its cost
+    noise[:3] *= sigma_force_n
+    noise[3:] *= sigma_torque_nm
+    return out + noise
 
 
 def held_mass(w: np.ndarray, R_sensor_to_world: np.ndarray) -> float:
