@@ -109,8 +109,9 @@ class SequencerNode(Node):
         self._tick(now)
 
     def _on_clock(self, msg: Clock) -> None:
-        if self.now_ns is not None and msg.stamp_ns < self.now_ns:
-            log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)
+        if self.now_ns is not None and msg.stamp_ns <= self.now_ns:
+            if msg.stamp_ns < self.now_ns:   # an equal stamp is the latched clock delivered again
+                log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)
             return
         if self._pending is not None:
             if msg.stamp_ns <= self._pending:           # the latched clock seen again

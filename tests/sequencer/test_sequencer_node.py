@@ -123,6 +123,15 @@ def test_every_tick_ends_with_a_status_stamped_with_it_after_its_goals():
     assert sorted({st.stamp_ns for st in w.status}) == [0, 50 * MS, 100 * MS]
 
 
+def test_a_clock_seen_again_is_no_second_tick():
+    w = World(answers=["goto_counter", "pick"])
+    w.belief(0)
+    w.clock(0)
+    n = len(w.status)
+    w.clock(0)                          # the latched clock, delivered again to a late joiner
+    assert len(w.asked) == 1 and len(w.status) == n and len(w.goals) == 1
+
+
 def test_with_a_filter_alive_a_tick_decides_on_the_belief_of_its_own_stamp():
     w = World(answers=["goto_counter", "idle"])
     w.bus.peer("filter").declare_alive()
