@@ -34,7 +34,6 @@ from __future__ import annotations
 import argparse
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -48,7 +47,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from layers.transport.messages import Belief, Clock, ForceTorque, Localization, Speech  # noqa: E402
-from layers.transport.zenoh_bus import ZenohBus, free_port, wait_for  # noqa: E402
+from layers.transport.zenoh_bus import ZenohBus, free_port, wait_for, wait_port  # noqa: E402
 
 TICK_NS = 50_000_000
 COV = ((0.01, 0.0, 0.0), (0.0, 0.01, 0.0), (0.0, 0.0, 0.01))
@@ -69,16 +68,6 @@ def kill(p: subprocess.Popen) -> None:
     except ProcessLookupError:
         pass
     p.wait()
-
-
-def wait_port(port: int, timeout_s: float = 20.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
 
 
 class Arrivals:
@@ -197,7 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     filter_log = tmp / "filter.log"
     try:
         procs.append(spawn(["router", "--listen", endpoint], tmp / "router.log"))
-        wait_port(port)
+        if not wait_port(port, 20.0):
+            raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
         procs.append(spawn(["run", "filter", "--scenario", "waiter", "--filter-mode", args.filter_mode,
                             "--connect", endpoint], filter_log))
         with ZenohBus("bench", connect=[endpoint]) as bus:

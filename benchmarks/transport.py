@@ -28,7 +28,6 @@ import argparse
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import resource
@@ -46,7 +45,7 @@ sys.path.insert(0, str(REPO))
 from layers.transport import codec, messages as m, registry  # noqa: E402
 from layers.transport.bus import DiagnosticCounters, check_publish, receiver  # noqa: E402
 from layers.transport.replay import recording_info  # noqa: E402
-from layers.transport.zenoh_bus import ZenohBus, free_port, wait_for  # noqa: E402
+from layers.transport.zenoh_bus import ZenohBus, free_port, wait_for, wait_port  # noqa: E402
 
 KEY = "control/skill/bench/status"
 
@@ -67,16 +66,6 @@ def kill(p: subprocess.Popen) -> None:
     except ProcessLookupError:
         pass
     p.wait()
-
-
-def wait_port(port: int) -> None:
-    deadline = time.monotonic() + 20
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(port)
 
 
 def recorder_throughput(n: int, tmp: Path, endpoint: str) -> dict:
@@ -330,7 +319,7 @@ def tick_loop(n: int, tmp: Path, endpoint: str, router_pid: int) -> dict:
             kill(sim)
     lines = (tmp / "sim.log").read_text().strip().splitlines()
     out = json.loads(lines[-1])
-    (w0, c0, r0), (w1, c1, r1) = ticks[100], ticks[-1]
+    (_, c0, r0), (_, c1, r1) = ticks[100], ticks[-1]
     k = len(ticks) - 1 - 100
     out.update(filter_cpu_us=(c1 - c0) / k * 1e6, router_cpu_us=(r1 - r0) / k * 1e6, ticks=n)
     return {key: round(v, 1) if isinstance(v, float) else v for key, v in out.items()}
@@ -354,7 +343,8 @@ def main() -> None:
         tmp = Path(d)
         router = spawn(["-m", "layers.cli", "router", "--listen", endpoint], tmp / "router.log")
         try:
-            wait_port(port)
+            if not wait_port(port, 20.0):
+                raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
             results["wire"] = wire_costs(args.wire_messages, args.wire_rate, tmp, endpoint)
             results["tick"] = tick_loop(args.ticks, tmp, endpoint, router.pid)
             if args.only is None:

@@ -24,7 +24,6 @@ import collections
 import logging
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -37,7 +36,7 @@ from typing import Callable, Sequence
 from layers.runtime import registry
 from layers.transport.process import PARENT_ENV
 from layers.transport.messages import Clock, Decision, Diagnostics, Executed
-from layers.transport.zenoh_bus import ZenohBus, free_port
+from layers.transport.zenoh_bus import ZenohBus, free_port, wait_port
 
 log = logging.getLogger(__name__)
 
@@ -111,18 +110,6 @@ def stop_children(children: Sequence[Child], timeout_s: float = STOP_TIMEOUT_S) 
             log.warning("%s did not stop within %.1f s of SIGTERM; killing it", child.name, timeout_s)
         child.signal_group(signal.SIGKILL)  # also whatever it started in its group
         child.popen.wait()
-
-
-def wait_port(port: int, timeout_s: float, alive: Callable[[], bool]) -> bool:
-    """Wait until something accepts TCP connections on 127.0.0.1:``port``."""
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline and alive():
-        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-            s.settimeout(0.2)
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return True
-        time.sleep(0.05)
-    return False
 
 
 def accepted_flags(name: str) -> set[str]:

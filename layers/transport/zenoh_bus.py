@@ -96,6 +96,19 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+def wait_port(port: int, timeout_s: float, alive: Callable[[], bool] = lambda: True) -> bool:
+    """Wait until something accepts TCP connections on 127.0.0.1:``port`` (a router that is up);
+    False after ``timeout_s`` or as soon as ``alive()`` says the waited-for process is gone."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline and alive():
+        with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+            s.settimeout(0.2)
+            if s.connect_ex(("127.0.0.1", port)) == 0:
+                return True
+        time.sleep(0.05)
+    return False
+
+
 def is_loopback(endpoint: str) -> bool:
     """True if ``endpoint`` (``tcp/127.0.0.1:7447``) is on the loopback interface."""
     m = _ENDPOINT.match(endpoint)

@@ -4,15 +4,13 @@ from __future__ import annotations
 
 import os
 import signal
-import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 
-from layers.transport.zenoh_bus import ZenohBus, free_port
+from layers.transport.zenoh_bus import ZenohBus, free_port, wait_port
 from tests.conftest import REPO
 
 TEST_NODES = "ticker=tests.runtime.nodes:make_ticker,crasher=tests.runtime.nodes:make_crasher"
@@ -65,22 +63,13 @@ def spawn(tmp_path):
             proc.kill()
 
 
-def wait_port(port: int, timeout_s: float = 15.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while time.monotonic() < deadline:
-        with socket.socket() as s:
-            if s.connect_ex(("127.0.0.1", port)) == 0:
-                return
-        time.sleep(0.05)
-    raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
-
-
 @pytest.fixture
 def router(spawn) -> str:
     """A ``layers router`` on a free loopback port; its endpoint."""
     port = free_port()
     spawn("router", "--listen", f"tcp/127.0.0.1:{port}")
-    wait_port(port)
+    if not wait_port(port, 15.0):
+        raise TimeoutError(f"nothing listens on 127.0.0.1:{port}")
     return f"tcp/127.0.0.1:{port}"
 
 
