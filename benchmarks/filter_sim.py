@@ -33,19 +33,15 @@ from pathlib import Path
 
 import numpy as np
 
-# benchmarks/sim.py would shadow the `sim` package: keep this folder off the path
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-
-from layers import kb  # noqa: E402
-from layers.filter import features as features_mod  # noqa: E402
-from layers.filter import node as filter_node  # noqa: E402
-from layers.filter.fusion import fuse  # noqa: E402
-from layers.runtime import check  # noqa: E402
-from layers.transport import codec  # noqa: E402
-from layers.transport.messages import Decision, TruthCup, TruthGesture, TruthIntent, TruthRobotPose  # noqa: E402
-from layers.transport.replay import read_recording  # noqa: E402
-from sim.scenario import true_categories  # noqa: E402
+from layers import kb
+from layers.filter import features as features_mod
+from layers.filter import node as filter_node
+from layers.filter.fusion import fuse
+from layers.runtime import check
+from layers.transport import codec
+from layers.transport.messages import Decision, TruthCup, TruthGesture, TruthIntent, TruthRobotPose
+from layers.transport.replay import read_recording
+from sim.scenario import true_categories
 
 FLOOR = 1e-6
 MODES = ("fpomdp", "pomdp")

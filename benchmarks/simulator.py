@@ -1,6 +1,6 @@
 """Real-time factor of the simulator alone: physics, person, every measurement, the five skills.
 
-    python benchmarks/sim.py [--seconds 120] [--seed 0] [--physics-hz 120]
+    python benchmarks/simulator.py [--seconds 120] [--seed 0] [--physics-hz 120]
 
 The robot runs the waiter mission in a loop (counter, grasp, table A or B, place, wait, speak,
 monitor) with the camera always on, so that localisation, force-torque, speech and activity
@@ -17,13 +17,9 @@ import sys
 import time
 from pathlib import Path
 
-# this file is called sim.py: keep its folder off the path so that `sim` is the package
-_HERE = Path(__file__).resolve().parent
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
-
-from layers.control.skills import SkillGoal  # noqa: E402
-from sim.skills import skill_server  # noqa: E402
-from sim.world import World, WorldConfig, pb  # noqa: E402  (sim.world imports pybullet quietly)
+from layers.control.skills import SkillGoal
+from sim.skills import skill_server
+from sim.world import World, WorldConfig, pb  # sim.world imports pybullet quietly
 
 MISSION = (("DriveToPos", {"target": "counter"}), ("GraspObject", {}), ("DriveToPos", {"target": "table_a"}),
            ("PlaceObject", {}), ("DriveToPos", {"target": "wait"}), ("SpeakText", {"text": "ask"}),
