@@ -10,8 +10,8 @@ belief b_0, and at step t = 0 .. H-1:
     b_{t+1} = update(b_t, a_t, o_{t+1})            seed 000, eq. 2
 
 and its discounted return is G_i = Σ_t γ^t r_t with γ = ``m.discount``. The estimate is the
-mean of G over runs, its sample standard deviation (ddof = 1) and the normal-approximation
-95 % half-width 1.96 · sd / √N.
+mean of G over runs, its sample standard deviation (ddof = 1) and the 95 % half-width
+t_{0.975, N-1} · sd / √N (Student's t: 1.96 only as N grows; 2.78 at N = 5, :func:`ci95`).
 
 Sampling is by inversion: one uniform u per run and draw, and the index chosen from a row p
 is the first j with cumsum(p)[j] > u · Σp. The cumulative sums run left to right over the
@@ -212,6 +212,17 @@ def _check(m: Pomdp, policy: Policy, horizon: int) -> None:
         check(m.n_states, m.n_actions)
 
 
+def ci95(values) -> float:
+    """Half-width of the 95 % confidence interval of the mean of ``values`` (Student's t,
+    ``n - 1`` degrees of freedom); 0 for one value or none."""
+    x = np.asarray(values, dtype=float)
+    if x.size < 2:
+        return 0.0
+    from scipy.stats import t as student_t
+
+    return float(student_t.ppf(0.975, x.size - 1) * x.std(ddof=1) / np.sqrt(x.size))
+
+
 def evaluate(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.random.Generator) -> Evaluation:
     """Mean discounted return of ``policy`` over ``runs`` simulated runs of ``horizon`` steps."""
     if not isinstance(runs, (int, np.integer)) or runs < 2:
@@ -232,7 +243,7 @@ def evaluate(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.rando
         B = _update(m, B, a, o, t)
     std = float(G.std(ddof=1))
     result = Evaluation(
-        mean=float(G.mean()), ci95=float(1.96 * std / np.sqrt(runs)), std=std,
+        mean=float(G.mean()), ci95=ci95(G), std=std,
         runs=int(runs), horizon=int(horizon), discount=m.discount,
     )
     log.debug("evaluated on %s: %s", m.name, result)

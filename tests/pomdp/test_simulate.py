@@ -48,7 +48,15 @@ def test_always_open_left_matches_its_closed_form_within_the_ci():
         assert (e.runs, e.horizon, e.discount) in {(1000, 20, 0.95), (16000, 20, 0.95)}
     assert big.ci95 < small.ci95
     assert big.ci95 == pytest.approx(small.ci95 / 4, rel=0.1)  # 1/sqrt(N): 16x runs, 1/4 the width
-    assert big.ci95 == pytest.approx(1.96 * big.std / np.sqrt(16000))
+    assert big.ci95 == pytest.approx(1.96 * big.std / np.sqrt(16000), rel=1e-3)  # Student's t at n = 16000
+
+
+def test_the_interval_uses_student_s_t():
+    """At 5 runs the normal 1.96 is 29 % too narrow: t(0.975, 4) = 2.776 (published tables)."""
+    from layers.pomdp.simulate import ci95
+    x = np.array([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert ci95(x) == pytest.approx(2.7764451 * x.std(ddof=1) / np.sqrt(5), rel=1e-6)
+    assert ci95([3.0]) == 0.0
 
 
 def test_always_listen_returns_exactly_the_discounted_cost():
