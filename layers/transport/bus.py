@@ -267,6 +267,7 @@ class MemoryBroker:
         self._draining = False
         self._tokens: dict[str, int] = {}
         self._watchers: list[Callable[[str, bool], None]] = []
+        self._routes: dict[str, list[_Subscription]] = {}   # key -> matching subscriptions, in order
         self.delivered = 0
         """Deliveries made so far (for tests and benchmarks)."""
 
@@ -280,6 +281,7 @@ class MemoryBroker:
         """Add a subscription; queue the last value of each latched key it matches (then drain)."""
         sub = _Subscription(pattern, deliver)
         self._subs.append(sub)
+        self._routes.clear()
         for full, data in self._latched.items():
             if keyexpr.includes(pattern, full):
                 self._queue.append((full, data, sub))
@@ -288,6 +290,7 @@ class MemoryBroker:
         def undeclare() -> None:
             sub.active = False
             self._subs.remove(sub)
+            self._routes.clear()
 
         return undeclare
 
@@ -299,8 +302,14 @@ class MemoryBroker:
         try:
             while self._queue:
                 full, data, target = self._queue.popleft()
-                for sub in [target] if target is not None else list(self._subs):
-                    if sub.active and keyexpr.includes(sub.pattern, full):
+                if target is not None:
+                    subs = [target] if keyexpr.includes(target.pattern, full) else []
+                else:
+                    subs = self._routes.get(full)
+                    if subs is None:
+                        subs = self._routes[full] = [s for s in self._subs if keyexpr.includes(s.pattern, full)]
+                for sub in subs:
+                    if sub.active:     # undeclared by an earlier callback of this sample
                         self.delivered += 1
                         sub.deliver(full, data)
         finally:
