@@ -58,7 +58,8 @@ from layers.transport.messages import (Belief, Clock, ForceTorque, Localization,
 from layers.transport.node import Driver
 from sim.layout import Layout
 from sim.people import HumanBehaviour
-from sim.scenario import behaviour_for, check_vocabulary, layout_for
+from sim.scenario import check_vocabulary, layout_for
+from sim.worlds import WorldSpec, world_for
 from sim.skills import skill_server
 from sim.world import Measurements, World, WorldConfig
 
@@ -81,7 +82,8 @@ class SimNode(Driver):
 
     def __init__(self, layout: Layout | None = None, behaviour: HumanBehaviour | None = None, seed: int = 0,
                  rate: float | None = 1.0, minutes: float | None = None, gui: bool = False,
-                 belief_timeout_s: float = BELIEF_TIMEOUT_S, config: WorldConfig | None = None) -> None:
+                 belief_timeout_s: float = BELIEF_TIMEOUT_S, config: WorldConfig | None = None,
+                 world: WorldSpec | None = None) -> None:
         if rate is not None and not (rate > 0 and math.isfinite(rate)):
             raise ValueError(f"sim: rate must be a positive number of simulated seconds per wall second "
                              f"or None (as fast as possible), got {rate!r}")
@@ -91,6 +93,9 @@ class SimNode(Driver):
         kw = {"gui": gui or base.gui, "recognizers": False}
         if kw["gui"]:
             check_display()
+        if world is not None:
+            kw.update(behaviour=world.behaviour, noise=world.noise, occlusion=world.occlusion,
+                      speech_accuracy=world.speech, activity_accuracy=world.activity)
         if behaviour is not None:
             kw["behaviour"] = behaviour
         self.config = dataclasses.replace(base, **kw)
@@ -208,8 +213,11 @@ class SimNode(Driver):
     def _publish_truth(self, m: Measurements) -> None:
         tr, now, pub = m.truth, m.stamp_ns, self.bus.publish
         intent = tr.intent if tr.person_present else "absent"
-        if self._changed("intent", intent):
-            pub("sim/truth/intent", TruthIntent(stamp_ns=now, human=HUMAN, intent=intent))
+        people = self.world.people
+        if self._changed("intent", (intent, people.episode)):
+            x, y = self.world.layout.person_spot
+            pub("sim/truth/intent", TruthIntent(stamp_ns=now, human=HUMAN, intent=intent, person=people.episode,
+                                                reason="" if tr.person_present else people.left_why, x_m=x, y_m=y))
         dist = float(tr.person_distance_m)
         for e in m.events:
             if e.kind == "utterance":
@@ -223,7 +231,9 @@ class SimNode(Driver):
             last = self._last.get(f"cup{i}")
             if last is None or last[1] != held or np.linalg.norm(np.subtract(p, last[0])) > CUP_MOVED_M:
                 self._last[f"cup{i}"] = (p, held)
-                pub("sim/truth/cup", TruthCup(stamp_ns=now, cup=f"cup{i}", x_m=p[0], y_m=p[1], z_m=p[2], held_by=held))
+                on = "" if held != "nobody" else self.world.standing_on(p)
+                pub("sim/truth/cup", TruthCup(stamp_ns=now, cup=f"cup{i}", x_m=p[0], y_m=p[1], z_m=p[2], held_by=held,
+                                              on=on))
         # last: it closes the tick's truth (one publisher, one priority: it arrives after the rest)
         pub("sim/truth/robot_pose", TruthRobotPose(stamp_ns=now, x_m=tr.pose[0], y_m=tr.pose[1], yaw_rad=tr.pose[2]))
 
@@ -335,6 +345,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--rate", type=parse_rate, default=1.0, metavar="R|max",
              help="simulated seconds per wall second, or 'max': as fast as the filter follows (default 1)")
     add_flag(parser, "--seed", type=int, default=0, help="seed of the world's random numbers (default %(default)s)")
+    add_flag(parser, "--world", default=None, metavar="NAME",
+             help="the scenario's world variant (kb world.toml: quiet, cafeteria, loud; default: its default)")
     add_flag(parser, "--minutes", type=float, default=None, metavar="M",
              help="stop after M minutes of simulated time (default: run until stopped)")
     add_flag(parser, "--gui", action="store_true", help="open PyBullet's window")
@@ -353,7 +365,8 @@ def make_node(args: argparse.Namespace) -> SimNode:
     """``layers run sim``: the world of ``--scenario``, checked against the recognisers' vocabulary."""
     scenario = load_scenario(getattr(args, "scenario", None) or "waiter")
     check_vocabulary(scenario)
-    return SimNode(layout_for(scenario), behaviour_for(scenario), seed=getattr(args, "seed", 0) or 0,
+    return SimNode(layout_for(scenario), world=world_for(scenario, getattr(args, "world", None)),
+                   seed=getattr(args, "seed", 0) or 0,
                    rate=getattr(args, "rate", 1.0), minutes=getattr(args, "minutes", None),
                    gui=bool(getattr(args, "gui", False)),
                    belief_timeout_s=getattr(args, "belief_timeout", BELIEF_TIMEOUT_S))

@@ -51,6 +51,11 @@ class Accuracy:
     q_min: float = 0.2
     q_max: float = 0.98
 
+    def __post_init__(self) -> None:
+        if not (0.0 <= self.q_min <= self.q_max <= 1.0) or not self.sigma >= 0.0:
+            raise RecognizerError(f"accuracy: expected 0 <= q_min <= q_max <= 1 and sigma >= 0, got q_min "
+                                  f"{self.q_min:g}, q_max {self.q_max:g}, sigma {self.sigma:g}")
+
     def draw(self, features: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         """One accuracy per row of ``features`` (shape (n, len(weights)))."""
         f = np.atleast_2d(np.asarray(features, dtype=float))
@@ -161,7 +166,18 @@ def activity_features(distance_m: float, occlusion: float) -> np.ndarray:
     return np.array([abs(distance_m - CAMERA_BEST_RANGE_M), occlusion], dtype=float)
 
 
-def speech_recognizer(n_best: int | None = None) -> CalibratedRecognizer:
+def speech_accuracy() -> Accuracy:
+    """The speech recogniser's accuracy model by default (a scenario's world sets its own,
+    :mod:`sim.worlds`): features (distance to the person in m, noise level)."""
+    return Accuracy(bias=3.5, weights=(-0.9, -4.0), sigma=0.8, q_min=0.2, q_max=0.98)
+
+
+def activity_accuracy() -> Accuracy:
+    """The activity recogniser's accuracy model by default: features (|distance - 1.5 m|, occlusion)."""
+    return Accuracy(bias=2.5, weights=(-1.5, -3.0), sigma=0.8, q_min=0.25, q_max=0.97)
+
+
+def speech_recognizer(n_best: int | None = None, accuracy: Accuracy | None = None) -> CalibratedRecognizer:
     """Speech: features (distance to the person in m, background noise level in [0, 1]).
 
     Confusions: ``a``/``b`` and ``yes``/``no`` sound alike; anything short may be lost in
@@ -173,11 +189,10 @@ def speech_recognizer(n_best: int | None = None) -> CalibratedRecognizer:
         i, j = L.index(x), L.index(y)
         W[i, j] = W[j, i] = w
     W[0, :] = W[:, 0] = 0.6
-    acc = Accuracy(bias=3.5, weights=(-0.9, -4.0), sigma=0.8, q_min=0.2, q_max=0.98)
-    return CalibratedRecognizer(L, W, acc, n_best=n_best)
+    return CalibratedRecognizer(L, W, accuracy or speech_accuracy(), n_best=n_best)
 
 
-def activity_recognizer(n_best: int | None = None) -> CalibratedRecognizer:
+def activity_recognizer(n_best: int | None = None, accuracy: Accuracy | None = None) -> CalibratedRecognizer:
     """Activity: features (|distance - 1.5 m| from the camera's best range, occlusion in [0, 1]).
 
     Confusions: the two pointing directions, pointing and waving, idling and leaving.
@@ -188,5 +203,4 @@ def activity_recognizer(n_best: int | None = None) -> CalibratedRecognizer:
                     ("idle", "leave", 1.5), ("idle", "wave", 0.4)):
         i, j = L.index(x), L.index(y)
         W[i, j] = W[j, i] = w
-    acc = Accuracy(bias=2.5, weights=(-1.5, -3.0), sigma=0.8, q_min=0.25, q_max=0.97)
-    return CalibratedRecognizer(L, W, acc, n_best=n_best)
+    return CalibratedRecognizer(L, W, accuracy or activity_accuracy(), n_best=n_best)

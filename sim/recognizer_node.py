@@ -43,25 +43,18 @@ from layers.transport.messages import SILENCE, Activity, Speech, TruthGesture, T
 from layers.transport.node import Node
 from sim.recognizer import (CalibratedRecognizer, RecognizerError, activity_features, activity_recognizer,
                             speech_features, speech_recognizer)
+from sim.streams import rng_for
 
 log = logging.getLogger(__name__)
 
-SPEECH_STREAM = 1
-ACTIVITY_STREAM = 2
-"""Second word of each recogniser's seed, so speech and activity draw independent numbers."""
 
 DEFAULT_DISTANCE_M = 1.3
 DEFAULT_NOISE = 0.3
 """Conditions assumed for the 'heard nothing' report before the first truth utterance."""
 
 
-def rng_for(seed: int, stream: int) -> np.random.Generator:
-    """The generator of recogniser ``stream`` for run seed ``seed``."""
-    return np.random.default_rng((int(seed), stream))
-
-
 class _Recognizing(Node):
-    def __init__(self, recognizer: CalibratedRecognizer, seed: int, stream: int) -> None:
+    def __init__(self, recognizer: CalibratedRecognizer, seed: int, stream: str) -> None:
         self.recognizer = recognizer
         self.rng = rng_for(seed, stream)
         self.bus: Bus | None = None
@@ -91,7 +84,7 @@ class SpeechNode(_Recognizing):
         rec = recognizer or speech_recognizer()
         if SILENCE not in rec.labels:
             raise RecognizerError(f"speech node: the recogniser's labels {list(rec.labels)} lack '{SILENCE}'")
-        super().__init__(rec, seed, SPEECH_STREAM)
+        super().__init__(rec, seed, "speech")
         self._silence = rec.index(SILENCE)
         self._pending: list[TruthUtterance] = []
         self._conditions = (DEFAULT_DISTANCE_M, DEFAULT_NOISE)
@@ -139,7 +132,7 @@ class ActivityNode(_Recognizing):
     name = "activity"
 
     def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None) -> None:
-        super().__init__(recognizer or activity_recognizer(), seed, ACTIVITY_STREAM)
+        super().__init__(recognizer or activity_recognizer(), seed, "activity")
         self._pending: list[TruthGesture] = []
         self._last_tick_ns = -1
 
@@ -189,25 +182,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
              help="kb scenario (name or directory) whose vocabulary must match the recogniser's (default %(default)s)")
     add_flag(parser, "--seed", type=int, default=0, help="seed of the recogniser's random numbers (default %(default)s)")
+    add_flag(parser, "--world", default=None, metavar="NAME",
+             help="the scenario's world variant, whose recogniser accuracy is used (default: its default)")
     add_flag(parser, "--n-best", type=int, default=None, metavar="K",
              help="keep the K most likely labels (default: all, the exact posterior)")
 
 
-def _check(args: argparse.Namespace) -> None:
+def _world(args: argparse.Namespace):
+    """The world of ``--scenario`` / ``--world``, its vocabulary checked against the recognisers'."""
     from sim.node import load_scenario
     from sim.scenario import check_vocabulary
+    from sim.worlds import world_for
 
-    if getattr(args, "scenario", None):
-        check_vocabulary(load_scenario(args.scenario))
+    scenario = load_scenario(getattr(args, "scenario", None) or "waiter")
+    check_vocabulary(scenario)
+    return world_for(scenario, getattr(args, "world", None))
 
 
 def make_speech_node(args: argparse.Namespace) -> SpeechNode:
     """``layers run speech``: example ``layers run speech --scenario waiter --seed 3``."""
-    _check(args)
-    return SpeechNode(getattr(args, "seed", 0) or 0, speech_recognizer(getattr(args, "n_best", None)))
+    world = _world(args)
+    return SpeechNode(getattr(args, "seed", 0) or 0, speech_recognizer(getattr(args, "n_best", None), world.speech))
 
 
 def make_activity_node(args: argparse.Namespace) -> ActivityNode:
     """``layers run activity``: example ``layers run activity --scenario waiter --seed 3``."""
-    _check(args)
-    return ActivityNode(getattr(args, "seed", 0) or 0, activity_recognizer(getattr(args, "n_best", None)))
+    world = _world(args)
+    return ActivityNode(getattr(args, "seed", 0) or 0,
+                        activity_recognizer(getattr(args, "n_best", None), world.activity))

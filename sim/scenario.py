@@ -7,10 +7,8 @@ out; no file is read here):
 - :func:`layout_for`: the base layout (:func:`sim.layout.default_layout`: room, furniture,
   cups, landmarks) with the kb's navigation graph (``navigation.toml``) as the robot's graph, so
   ``DriveToPos`` drives to exactly the kb's nodes along the kb's edges;
-- :func:`behaviour_for`: :class:`sim.people.HumanBehaviour` with every field that the kb's
-  ``[params]`` defines (same names: ``arrival_rate_per_s``, ``p_wants_cup`` ...), so the
-  simulated person follows the probabilities the model was compiled from; the fields the kb
-  does not give keep the simulator's defaults;
+- the people, recognisers and ambient conditions are the scenario's world (:mod:`sim.worlds`,
+  ``[world]``), not its model's ``[params]``: the robot's model may change, the world may not;
 - :func:`true_categories`: the kb categories of what really is (ground truth under
   ``sim/truth/...``), for scoring beliefs against the truth;
 - :func:`check_vocabulary`: the kb's observation sources ``speech`` and ``activity`` use
@@ -20,22 +18,17 @@ out; no file is read here):
 
 from __future__ import annotations
 
-import dataclasses
 import logging
 
 from layers.kb import KbError, Scenario
 from layers.kb.errors import suggest
 from sim.layout import Layout, LayoutError, default_layout
-from sim.people import HumanBehaviour, PeopleError
 from sim.recognizer import ACTIVITY_LABELS, SPEECH_LABELS
 
 log = logging.getLogger(__name__)
 
 RECOGNIZER_LABELS: dict[str, tuple[str, ...]] = {"speech": SPEECH_LABELS, "activity": ACTIVITY_LABELS}
 """kb observation source -> the labels of the simulated recogniser that produces it."""
-
-BEHAVIOUR_FIELDS = tuple(f.name for f in dataclasses.fields(HumanBehaviour))
-
 
 def layout_for(scenario: Scenario, base: Layout | None = None) -> Layout:
     """``base`` (default: :func:`default_layout`) with the scenario's navigation graph.
@@ -55,22 +48,6 @@ def layout_for(scenario: Scenario, base: Layout | None = None) -> Layout:
         return base.with_graph(nodes, edges)
     except LayoutError as e:
         raise nav.where.error(f"the navigation graph does not fit the simulated room: {e}") from None
-
-
-def behaviour_for(scenario: Scenario, base: HumanBehaviour | None = None) -> HumanBehaviour:
-    """``base`` (default: ``HumanBehaviour()``) with every field the kb's ``[params]`` defines."""
-    base = base or HumanBehaviour()
-    given = {k: float(v) for k, v in scenario.params.items() if k in BEHAVIOUR_FIELDS}
-    kept = [k for k in BEHAVIOUR_FIELDS if k not in given]
-    if kept:
-        log.info("scenario '%s': human behaviour %s from the simulator's defaults", scenario.name, kept)
-    for name, value in given.items():          # one at a time, so the error names the key
-        try:
-            dataclasses.replace(base, **{name: value})
-        except PeopleError as e:
-            raise KbError(_file(scenario, "params"), ("params", name),
-                          f"not a valid human behaviour parameter ({e})") from None
-    return dataclasses.replace(base, **given)
 
 
 INTENT_CATEGORY = {"absent": "absent", "none": "no_cup", "cup_a": "cup_a", "cup_b": "cup_b"}

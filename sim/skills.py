@@ -272,7 +272,7 @@ class GraspObject(_ArmSkill):
             width, contacts = w.finger_width(), w.finger_contacts(self.cup)
             if width < 0.01 or not all(contacts):
                 w.grip(0.08)
-                return SkillResult(False, f"gripper closed empty (width {width:.3f} m, finger contacts "
+                return SkillResult(False, f"gripper closed empty (width {max(0.0, width):.3f} m, finger contacts "
                                           f"{sum(contacts)}/2)")
             w.attach(self.cup)
             w.arm_to(self.target + [0, 0, 0.17], self.yaw, straight=True)

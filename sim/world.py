@@ -37,14 +37,15 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from sim.ambient import Ambient
+from sim.ambient import Ambient, OrnsteinUhlenbeck
 from sim.forcetorque import wrench
 from sim.layout import Layout, default_layout
 from sim.localization import Ekf, LandmarkSensor, OdometryNoise, increment
 from sim.people import Event, HumanBehaviour, People
-from sim.recognizer import (CalibratedRecognizer, activity_features, activity_recognizer, speech_features,
-                            speech_recognizer)
+from sim.recognizer import (Accuracy, CalibratedRecognizer, activity_accuracy, activity_features,
+                            activity_recognizer, speech_accuracy, speech_features, speech_recognizer)
 from sim.robot import husky_urdf
+from sim.streams import rng_for
 
 log = logging.getLogger(__name__)
 
@@ -96,6 +97,10 @@ class WorldConfig:
     odometry: OdometryNoise = OdometryNoise()
     landmarks: LandmarkSensor = LandmarkSensor()
     behaviour: HumanBehaviour = HumanBehaviour()
+    noise: OrnsteinUhlenbeck = Ambient().noise_process          # the world's (sim/worlds.py)
+    occlusion: OrnsteinUhlenbeck = Ambient().occlusion_process
+    speech_accuracy: Accuracy = speech_accuracy()
+    activity_accuracy: Accuracy = activity_accuracy()
     initial_sigma: tuple[float, float, float] = (0.05, 0.05, 0.03)
     recognizers: bool = True          # False: speech/activity are recognised elsewhere (sim/recognizer_node.py)
 
@@ -155,8 +160,8 @@ class World:
                              f"tick_hz {self.config.tick_hz}")
         self.substeps = self.config.physics_hz // self.config.tick_hz
         self.dt = 1.0 / self.config.tick_hz
-        self.speech: CalibratedRecognizer = speech_recognizer()
-        self.activity: CalibratedRecognizer = activity_recognizer()
+        self.speech: CalibratedRecognizer = speech_recognizer(accuracy=self.config.speech_accuracy)
+        self.activity: CalibratedRecognizer = activity_recognizer(accuracy=self.config.activity_accuracy)
         with quiet():
             self.client = pb.connect(pb.GUI if self.config.gui else pb.DIRECT)
         self.reset(seed)
@@ -174,10 +179,12 @@ class World:
         self.close()
 
     def reset(self, seed: int | None = None) -> Measurements:
-        """Rebuild the scene; the same seed gives the same run."""
+        """Rebuild the scene; the same seed gives the same run (each source of randomness on its
+        own stream, :mod:`sim.streams`: the people and the ambient do not depend on the robot)."""
         if seed is not None:
             self.seed = seed
-        self.rng = np.random.default_rng(self.seed)
+        self.rng = rng_for(self.seed, "sensors")
+        self.ambient_rng = rng_for(self.seed, "ambient")
         c = self.client
         with quiet():
             pb.resetSimulation(physicsClientId=c)
@@ -190,8 +197,9 @@ class World:
             self._build()
         self.state = _State()
         self.camera_on = self.config.camera_always_on
-        self.people = People(self.config.behaviour, self.rng)
-        self.ambient = Ambient()
+        self.people = People(self.config.behaviour, self.seed)
+        c = self.config
+        self.ambient = Ambient(c.noise.mu, c.occlusion.mu, c.noise, c.occlusion)
         sig = np.array(self.config.initial_sigma)
         true = self.true_pose()
         self.ekf = Ekf(true + self.rng.normal(0.0, sig), np.diag(sig ** 2), self.config.odometry,
@@ -314,7 +322,7 @@ class World:
         events = tuple(self.people.step(self.dt))
         if any(e.kind == "leave" and e.value == "served" for e in events):
             self._restock()
-        self.ambient.step(self.dt, self.rng)
+        self.ambient.step(self.dt, self.ambient_rng)
         self._show_person()
         true = self.true_pose()
         self.ekf.predict(self.config.odometry.measure(increment(self.state.prev_pose, true), self.rng))
@@ -372,6 +380,15 @@ class World:
             return wrench(0.0, np.zeros(3), R, self.rng)
         com = R.T @ (self.cup_position(self.state.held) - pos)
         return wrench(self.config.cup_mass_kg, com, R, self.rng)
+
+    def standing_on(self, position) -> str:
+        """The furniture a cup at ``position`` (x, y, z) stands on, ``floor``, or "" (in the air)."""
+        x, y, z = position
+        name = self.layout.furniture_at(x, y)
+        top = self.layout.furniture[name].height_m if name is not None else 0.0
+        if abs(z - top - CUP_HEIGHT_M / 2) > 0.02:
+            return ""
+        return name if name is not None else "floor"
 
     def finger_width(self) -> float:
         return float(sum(s[0] for s in pb.getJointStates(self.panda, FINGERS, physicsClientId=self.client)))

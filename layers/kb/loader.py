@@ -19,6 +19,7 @@ table           required  contents
 ``hmm``         no        ``[hmm.NAME]``: dialogue / activity HMMs (eq. 5)
 ``hierarchy``   no        reserved (H-POMDP action hierarchy): kept raw, not interpreted yet
 ``programs``    no        reserved (Flexible Programs, another issue): kept raw, not interpreted
+``world``       no        reserved (the simulated world: people, recognisers; sim/worlds.py): kept raw
 ==============  ========  =============================================================
 
 A top-level table close to a known name is taken for a typo (error with a suggestion); any
@@ -55,9 +56,9 @@ log = logging.getLogger(__name__)
 
 TOLERANCE = 1e-6
 KNOWN = ("scenario", "features", "states", "coverage", "actions", "sources", "params", "rules",
-         "regions", "navigation", "hmm", "holding", "hierarchy", "programs")
+         "regions", "navigation", "hmm", "holding", "hierarchy", "programs", "world")
 REQUIRED = ("scenario", "features", "states", "actions", "sources", "rules")
-RESERVED = ("hierarchy", "programs")
+RESERVED = ("hierarchy", "programs", "world")
 
 
 def _read(path: Path) -> dict:

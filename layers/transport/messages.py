@@ -417,10 +417,20 @@ class Executed(Message, frozen=True):
 
 
 class TruthIntent(Message, frozen=True):
-    """What human ``human`` actually wants (``{ns}/sim/truth/intent``)."""
+    """What human ``human`` actually wants (``{ns}/sim/truth/intent``), published when it changes.
+
+    ``intent`` is ``absent`` while nobody is there; ``person`` numbers the people in order of
+    arrival (1, 2, ...; the one who just left, with ``absent``), and ``reason`` says why the
+    person left (``served``, ``wandered off``, ``mid-dialogue``, ``impatient``) when ``intent``
+    becomes ``absent``. ``x_m``, ``y_m``: where the person stands (map frame).
+    """
 
     human: str
     intent: str
+    person: int = 0
+    reason: str = ""
+    x_m: float = 0.0
+    y_m: float = 0.0
 
 
 class TruthUtterance(Message, frozen=True):
@@ -483,13 +493,15 @@ class TruthRobotPose(Message, frozen=True):
 
 
 class TruthCup(Message, frozen=True):
-    """The true position of cup ``cup`` and who holds it."""
+    """The true position of cup ``cup``, who holds it, and the furniture it stands on (``on``:
+    ``counter``, ``table_a`` ... or ``floor``; empty while it is held or moving)."""
 
     cup: str
     x_m: float
     y_m: float
     z_m: float
     held_by: Literal["nobody", "robot", "human"] = "nobody"
+    on: str = ""
 
     def check(self) -> None:
         self._check_finite("x_m", self.x_m)

@@ -15,7 +15,8 @@ from layers.transport.messages import (Belief, Clock, Localization, SequencerSta
 from sim.node import SimNode, add_arguments, load_scenario, make_node, parse_rate
 from sim.people import HumanBehaviour
 from sim.recognizer_node import ActivityNode, SpeechNode
-from sim.scenario import BEHAVIOUR_FIELDS, behaviour_for, check_vocabulary, layout_for
+from sim.scenario import check_vocabulary, layout_for
+from sim.worlds import world_for
 
 TICK = 50_000_000
 
@@ -27,7 +28,7 @@ def waiter():
 
 def chatty(scenario):
     """The kb's person, but there at once and staying: every tick of a short run has something to say."""
-    return dataclasses.replace(behaviour_for(scenario), arrival_rate_per_s=20.0, leave_rate_per_s=0.0,
+    return dataclasses.replace(world_for(scenario).behaviour, arrival_rate_per_s=20.0, leave_rate_per_s=0.0,
                                change_rate_per_s=0.0, p_leave_per_utterance=0.0, p_answer=1.0)
 
 
@@ -38,7 +39,7 @@ class System:
         self.bus = MemoryBus()
         self.raw: list[tuple[str, bytes]] = []
         self.bus.subscribe_raw("**", lambda k, d: self.raw.append((k, d)))
-        self.sim = SimNode(layout_for(scenario), behaviour or behaviour_for(scenario), seed=seed, **kw)
+        self.sim = SimNode(layout_for(scenario), behaviour or world_for(scenario).behaviour, seed=seed, **kw)
         self.nodes = [self.sim] + ([SpeechNode(seed), ActivityNode(seed)] if recognizers else [])
         for n in self.nodes:
             n.start(self.bus.peer(n.name))
@@ -192,7 +193,7 @@ def test_rate_max_waits_for_the_sequencer_s_status_of_the_tick_too(waiter):
     bus.subscribe("clock", Clock, lambda c: (clocks.append(c), len(clocks) % 2 and seq.publish(
         "sequencer/status", SequencerStatus(stamp_ns=c.stamp_ns, program="", node_path=(), state="idle"))))
     seq.declare_alive()
-    node = SimNode(layout_for(waiter), behaviour_for(waiter), rate=None, minutes=0.01, belief_timeout_s=0.02)
+    node = SimNode(layout_for(waiter), world_for(waiter).behaviour, rate=None, minutes=0.01, belief_timeout_s=0.02)
     sim_bus = bus.peer("sim")
     node.run(sim_bus, threading.Event())
     assert len(clocks) == 12
@@ -207,7 +208,7 @@ def test_rate_max_waits_for_the_belief_of_the_previous_tick(waiter, filter_, tim
         fake_filter(bus, filter_ == "answers")
     clocks = []
     bus.subscribe("clock", Clock, clocks.append)
-    node = SimNode(layout_for(waiter), behaviour_for(waiter), rate=None, minutes=0.01, belief_timeout_s=0.02)
+    node = SimNode(layout_for(waiter), world_for(waiter).behaviour, rate=None, minutes=0.01, belief_timeout_s=0.02)
     sim_bus = bus.peer("sim")
     node.run(sim_bus, threading.Event())                            # 12 ticks, then it returns by itself
     assert len(clocks) == 12 and {c.rate for c in clocks} == {0.0}
@@ -221,7 +222,7 @@ def test_paced_run_stops_on_the_stop_event(waiter):
     stop = threading.Event()
     clocks = []
     bus.subscribe("clock", Clock, lambda c: (clocks.append(c), len(clocks) == 3 and stop.set()))
-    node = SimNode(layout_for(waiter), behaviour_for(waiter), rate=20.0)
+    node = SimNode(layout_for(waiter), world_for(waiter).behaviour, rate=20.0)
     node.run(bus.peer("sim"), stop)
     assert len(clocks) == 3 and clocks[-1].rate == 20.0
 
@@ -233,7 +234,7 @@ def test_flags_make_the_node(waiter):
     args = parser.parse_args(["--scenario", "waiter", "--rate", "max", "--seed", "3", "--minutes", "0.5"])
     node = make_node(args)
     assert node.rate is None and node.seed == 3 and node.end_ns == 30 * 10 ** 9
-    assert node.config.behaviour == behaviour_for(waiter) and node.config.recognizers is False
+    assert node.config.behaviour == world_for(waiter).behaviour and node.config.recognizers is False
     assert parse_rate("20") == 20.0
     with pytest.raises(argparse.ArgumentTypeError, match="rate must be > 0"):
         parse_rate("0")
@@ -244,20 +245,6 @@ def test_flags_make_the_node(waiter):
 
 
 # ---- sim.scenario -----------------------------------------------------------------------------
-
-def test_the_person_follows_the_kb_probabilities(waiter):
-    h = behaviour_for(waiter)
-    shared = [f for f in BEHAVIOUR_FIELDS if f in waiter.params]
-    assert len(shared) >= 10 and "p_wants_cup" in shared
-    assert all(getattr(h, f) == waiter.params[f] for f in shared)
-    assert h.p_leave_per_utterance == HumanBehaviour().p_leave_per_utterance     # not in the kb
-    other = dataclasses.replace(waiter, params={**waiter.params, "p_where_a": 0.8})
-    assert behaviour_for(other).p_where_a == 0.8
-    bad = dataclasses.replace(waiter, params={**waiter.params, "p_wants_cup": 1.5})
-    with pytest.raises(KbError, match=r"model.toml:\d+: \[params.p_wants_cup\] not a valid human behaviour "
-                                      r"parameter .*expected a probability in \[0, 1\]"):
-        behaviour_for(bad)
-
 
 def test_the_filter_s_holding_model_describes_the_simulated_cup(waiter):
     from layers.filter.features import build
