@@ -259,9 +259,11 @@ def build_parser() -> argparse.ArgumentParser:
     ke.add_argument("out", metavar="OUT", help="the file to write")
     ke.set_defaults(func=cmd_kb_export)
 
+    from layers.experiment.commands import add_commands as add_experiment_commands  # report, experiment
     from layers.runtime.commands import add_commands  # run, router, launch, demo, record, replay, info
 
     add_commands(sub)
+    add_experiment_commands(sub)
     return parser
 
 

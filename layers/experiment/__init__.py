@@ -1,0 +1,13 @@
+"""Scoring runs from the simulator's ground truth, experiments over controllers, reports and plots.
+
+- :mod:`layers.experiment.trace`: a run's messages (a recording, or a run on ``MemoryBus``) as
+  typed sequences by key: the one input of every score;
+- :mod:`layers.experiment.score`: what the robot did against what each person truly wanted
+  (seed 001, VI.C's tables and more), pure;
+- :mod:`layers.experiment.memory`: the whole system in one process on ``MemoryBus``;
+- :mod:`layers.experiment.waiter`: ``layers experiment waiter`` (controllers x seeds x worlds);
+- :mod:`layers.experiment.report`: ``layers report FILE.mcap`` (tables and plots of one run).
+
+Decision quality is scored from ``sim/truth/...`` and what the robot executed, never from the
+robot's own belief.
+"""
