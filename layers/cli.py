@@ -42,10 +42,13 @@ def load_model(path: str):
     """A model from a Cassandra ``.POMDP`` file or a kb scenario directory (compiled by its rules)."""
     from layers.pomdp import cassandra
 
-    p = Path(path)
-    if p.is_dir():
-        from layers import kb
+    from layers import kb
 
+    p = Path(path)
+    if not p.exists() and p.parent == Path("."):   # a name: a shipped or $LAYERS_KB scenario, else a model
+        names = [f.name for f in kb.scenarios()]
+        p = kb.find(path) if path in names else kb.find_model(path)
+    if p.is_dir():
         model, _ = kb.compile_model(kb.load(p))
         return model
     if not p.exists():
@@ -162,6 +165,26 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
 
 
 # kb --------------------------------------------------------------------------------------
+def cmd_kb_list(args: argparse.Namespace) -> int:
+    from layers import kb
+    from layers.kb.library import ENV, models as shipped_models, search_path
+
+    found = kb.scenarios()
+    models = [{"name": m.stem, "path": str(m)} for m in shipped_models()]
+    if args.json:
+        print(json.dumps({"scenarios": [{"name": f.name, "path": str(f.path), "description": f.description}
+                                        for f in found], "models": models,
+                          "search_path": [str(p) for p in search_path()]}))
+        return 0
+    width = max((len(f.name) for f in found), default=4)
+    print("scenarios:")
+    for f in found:
+        print(f"  {f.name:{width}s}  {f.description}  ({f.path})")
+    print("models: " + ", ".join(m["name"] for m in models))
+    print(f"search path (${ENV} first, then the shipped ones): " + os.pathsep.join(str(p) for p in search_path()))
+    return 0
+
+
 def cmd_kb_check(args: argparse.Namespace) -> int:
     from layers import kb
 
@@ -211,6 +234,9 @@ def build_parser() -> argparse.ArgumentParser:
         epilog="run 'layers COMMAND --help' for the options and an example of each command",
     )
     parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages")
+    from layers import __version__
+
+    parser.add_argument("--version", action="version", version=f"layers {__version__} (distribution layers-robot)")
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
     s = sub.add_parser("solve", help="compute a policy for a POMDP", epilog=EPILOG_SOLVE,
@@ -245,6 +271,11 @@ def build_parser() -> argparse.ArgumentParser:
     k = sub.add_parser("kb", help="check or export a knowledge-base scenario",
                        description="Load a scenario of kb/, compile its rules into T, O and R, and report or export it.")
     ksub = k.add_subparsers(dest="kb_command", required=True, metavar="ACTION")
+    kl = ksub.add_parser("list", help="list the scenarios and models found (yours in $LAYERS_KB, then the shipped ones)",
+                         epilog="example:\n  layers kb list\n  LAYERS_KB=~/my-kb layers kb list --json",
+                         formatter_class=argparse.RawDescriptionHelpFormatter)
+    kl.add_argument("--json", action="store_true", help="print one JSON object: scenarios, models, search_path")
+    kl.set_defaults(func=cmd_kb_list)
     kc = ksub.add_parser("check", help="load, compile and report sizes, non-zeros and the rules' effect",
                          epilog="example:\n  layers kb check kb/waiter\n  layers kb check waiter --json",
                          formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -1,5 +1,7 @@
 """The knowledge base: scenario files (TOML) -> typed objects -> a rule-compiled POMDP.
 
+- :func:`find` / :func:`find_model` find a scenario or a model by path or by name: the user's
+  ``$LAYERS_KB`` folders, then the ones shipped inside the package (:mod:`layers.kb.library`).
 - :func:`load` reads ``kb/{scenario}/*.toml`` into a validated, frozen :class:`Scenario`
   (format: :mod:`layers.kb.loader`; rules: :mod:`layers.kb.rule`).
 - :func:`compile_model` applies the model rules (seed 001, section V) and returns the
@@ -10,8 +12,9 @@ Every problem in a kb file raises :class:`KbError`, naming file, line, key and w
 """
 
 from layers.kb.errors import KbError
-from layers.kb.loader import find, load
+from layers.kb.library import find, find_model, scenarios
+from layers.kb.loader import load
 from layers.kb.rules import CompileReport, Factor, RuleEffect, compile_model
 from layers.kb.scenario import Scenario
 
-__all__ = ["KbError", "find", "load", "compile_model", "CompileReport", "Factor", "RuleEffect", "Scenario"]
+__all__ = ["KbError", "find", "find_model", "scenarios", "load", "compile_model", "CompileReport", "Factor", "RuleEffect", "Scenario"]

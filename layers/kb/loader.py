@@ -119,20 +119,6 @@ def _distribution(where: Where, value: object, names: tuple[str, ...], what: str
     return row
 
 
-SHIPPED = Path(__file__).resolve().parents[2] / "kb"
-"""The scenarios that come with the project."""
-
-
-def find(name: Path | str) -> Path:
-    """A scenario directory by path (``kb/waiter``) or by name (``waiter``, among the shipped ones)."""
-    p = Path(name)
-    if p.is_dir():
-        return p
-    if "/" not in str(name) and (SHIPPED / str(name)).is_dir():
-        return SHIPPED / str(name)
-    raise KbError(p, None, "no such scenario directory (expected kb/NAME with the scenario's .toml files)")
-
-
 def load(root: Path | str) -> Scenario:
     """Load and validate ``kb/{scenario}/`` (a directory of TOML files)."""
     root = Path(root)

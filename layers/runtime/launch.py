@@ -5,7 +5,8 @@ and every process but the primary one (the simulator); once each has declared it
 token ``{ns}/alive/{process}`` (its factory has loaded the scenario and solved or loaded its
 policy by then, and a :class:`~layers.transport.node.Node` has declared its subscriptions), the
 simulator, so that its first tick finds its consumers subscribed. Each child runs
-``python -m layers.cli run NAME ... --connect tcp/127.0.0.1:PORT`` in its own session and
+``python -P -m layers.cli run NAME ... --connect tcp/127.0.0.1:PORT`` (``-P``: the working
+directory cannot shadow our modules) in its own session and
 process group, with stdout and stderr in ``{log_dir}/{name}.log``.
 
 While running, launch's own client session follows ``{ns}/clock`` (simulated time),
@@ -231,7 +232,8 @@ class Launch:
         return tuple(n for n in nodes if n != "recorder")
 
     def _argv(self, name: str) -> list[str]:
-        base = [sys.executable, "-m", "layers.cli"] + (["-v"] if self.options.verbose else [])
+        # -P: the working directory is not put on sys.path, so a user's sim.py cannot stand in for ours
+        base = [sys.executable, "-P", "-m", "layers.cli"] + (["-v"] if self.options.verbose else [])
         if name == "router":
             return base + ["router", "--listen", self.endpoint]
         argv = base + ["run", name]

@@ -49,7 +49,7 @@ class Proc:
 def spawn(tmp_path):
     """``spawn(*args)`` starts ``layers ARGS``; every child is killed at the end of the test."""
     procs: list[Proc] = []
-    env = {**os.environ, "LAYERS_NODES": TEST_NODES, "PYTHONUNBUFFERED": "1"}
+    env = {**os.environ, "LAYERS_NODES": TEST_NODES, "PYTHONUNBUFFERED": "1", "PYTHONPATH": str(REPO)}
 
     def start(*args: str) -> Proc:
         proc = Proc(list(args), tmp_path / f"proc{len(procs)}-{args[0]}.log", env)

@@ -26,7 +26,7 @@ class Launched:
             self.popen = subprocess.Popen(
                 [sys.executable, "-m", "layers.cli", "launch", "none", *args, "--log-dir", str(tmp_path / "logs")],
                 cwd=REPO, stdout=subprocess.PIPE, stderr=err, start_new_session=True,
-                env={**os.environ, "LAYERS_NODES": TEST_NODES})
+                env={**os.environ, "LAYERS_NODES": TEST_NODES, "PYTHONPATH": str(REPO)})
 
     def finish(self, timeout_s: float = 60.0) -> tuple[int, str]:
         out, _ = self.popen.communicate(timeout=timeout_s)
@@ -112,3 +112,16 @@ def test_launch_stops_everything_on_sigint_and_dies_with_its_children(launch, tm
     alive = [k for k in kids if Path(f"/proc/{k}").exists()
              and b"zombie" not in Path(f"/proc/{k}/status").read_bytes().lower()]
     assert alive == []
+
+
+def test_a_sim_py_in_the_working_directory_does_not_replace_the_simulator(tmp_path):
+    """A user's own sim.py (or layers.py) beside them must not be imported by launch or its children."""
+    (tmp_path / "sim.py").write_text("raise SystemExit('the working directory shadowed the simulator')\n")
+    script = Path(sys.executable).parent / "layers"
+    assert script.is_file(), f"the installed `layers` command is missing at {script}"
+    p = subprocess.run([str(script), "launch", "waiter", "--nodes", "sim", "--minutes", "0.02", "--rate", "max",
+                        "--json", "--log-dir", str(tmp_path / "logs")], cwd=tmp_path, capture_output=True, text=True,
+                       timeout=120, start_new_session=True)
+    assert p.returncode == 0, p.stderr + "".join(f.read_text() for f in (tmp_path / "logs").glob("*.log"))
+    s = json.loads(p.stdout)
+    assert s["processes"]["sim"]["exit"] == 0 and s["simulated_s"] == pytest.approx(1.2)
