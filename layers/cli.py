@@ -92,7 +92,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     from layers.pomdp import solvers
 
     if args.solver not in solvers.SOLVERS:
-        from layers.pomdp.model import suggest
+        from layers.suggest import suggest
 
         raise CliError(
             f"--solver: unknown solver '{args.solver}'{suggest(args.solver, list(solvers.SOLVERS))}; "

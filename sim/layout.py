@@ -9,13 +9,14 @@ and ``table_b`` (the waiter scenario of seed 001, VI.A).
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import heapq
 import logging
 import math
 from dataclasses import dataclass, field
 
 import numpy as np
+
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -77,7 +78,7 @@ class Layout:
             self.node(n, f"serves.{n}")
             if f not in self.furniture:
                 raise LayoutError(f"layout: serves.{n}: unknown furniture '{f}'"
-                                  f"{_suggest(f, self.furniture)}")
+                                  f"{suggest(f, self.furniture)}")
         self.node(self.start, "start")
         for i, (x, y) in enumerate(self.cups):
             if self.furniture_at(x, y) is None:
@@ -106,7 +107,7 @@ class Layout:
 
     def node(self, name: str, where: str = "node") -> Node:
         if name not in self.nodes:
-            raise LayoutError(f"layout: {where}: unknown node '{name}'{_suggest(name, self.nodes)}; "
+            raise LayoutError(f"layout: {where}: unknown node '{name}'{suggest(name, self.nodes)}; "
                               f"expected one of {sorted(self.nodes)}")
         return self.nodes[name]
 
@@ -149,11 +150,6 @@ class Layout:
         while out[-1] != start:
             out.append(prev[out[-1]])
         return out[::-1]
-
-
-def _suggest(name: str, choices) -> str:
-    close = difflib.get_close_matches(name, list(choices), n=1)
-    return f"; did you mean '{close[0]}'?" if close else ""
 
 
 def default_layout() -> Layout:

@@ -32,13 +32,13 @@ not. Gestures: ``wave`` on arrival (probability ``p_wave_on_arrival``), ``point_
 
 from __future__ import annotations
 
-import difflib
 import logging
 import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from layers.suggest import suggest
 from sim.streams import rng_for
 
 log = logging.getLogger(__name__)
@@ -153,8 +153,7 @@ class People:
     def hear(self, robot_utterance: str) -> None:
         """React to a robot utterance (``ROBOT_UTTERANCES``); nothing if nobody is there."""
         if robot_utterance not in ROBOT_UTTERANCES:
-            close = difflib.get_close_matches(robot_utterance, ROBOT_UTTERANCES, n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
+            hint = suggest(robot_utterance, ROBOT_UTTERANCES)
             raise PeopleError(f"people: unknown robot utterance '{robot_utterance}'{hint}; expected one "
                               f"of {list(ROBOT_UTTERANCES)}")
         if not self.present or robot_utterance in ("greet", "bye"):

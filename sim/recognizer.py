@@ -28,11 +28,12 @@ default keeps every label with non-zero probability, so the report stays the exa
 
 from __future__ import annotations
 
-import difflib
 import logging
 from dataclasses import dataclass
 
 import numpy as np
+
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -93,8 +94,7 @@ class CalibratedRecognizer:
 
     def index(self, label: str) -> int:
         if label not in self.labels:
-            close = difflib.get_close_matches(label, self.labels, n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
+            hint = suggest(label, self.labels)
             raise RecognizerError(f"recognizer: unknown label '{label}'{hint}; expected one of "
                                   f"{list(self.labels)}")
         return self.labels.index(label)

@@ -21,7 +21,7 @@ from __future__ import annotations
 import logging
 
 from layers.kb import KbError, Scenario
-from layers.kb.errors import suggest
+from layers.suggest import suggest
 from sim.layout import Layout, LayoutError, default_layout
 from sim.recognizer import ACTIVITY_LABELS, SPEECH_LABELS
 

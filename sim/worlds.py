@@ -21,7 +21,7 @@ from dataclasses import dataclass
 from typing import Any, Mapping
 
 from layers.kb import KbError, Scenario
-from layers.kb.errors import suggest
+from layers.suggest import suggest
 from sim.ambient import Ambient, OrnsteinUhlenbeck
 from sim.people import HumanBehaviour, PeopleError
 from sim.recognizer import Accuracy, RecognizerError, activity_accuracy, speech_accuracy

@@ -21,11 +21,12 @@ change is reported as a :class:`SkillStatus` whose ``state`` walks
 
 from __future__ import annotations
 
-import difflib
 import logging
 from dataclasses import dataclass, field
 from enum import Enum
 from typing import Any, Iterable, Mapping, Protocol
+
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -46,11 +47,6 @@ class SkillState(str, Enum):
 
 class SkillError(ValueError):
     """A goal is malformed; the message names the skill, the parameter and what was expected."""
-
-
-def _suggest(name: str, choices: Iterable[str]) -> str:
-    close = difflib.get_close_matches(name, list(choices), n=1)
-    return f"; did you mean '{close[0]}'?" if close else ""
 
 
 @dataclass(frozen=True)
@@ -128,7 +124,7 @@ def check_params(skill: str, specs: Iterable[Param], params: Mapping[str, Any]) 
     specs = {p.name: p for p in specs}
     for key in params:
         if key not in specs:
-            raise SkillError(f"skill {skill}: unknown parameter '{key}'{_suggest(key, specs)}; "
+            raise SkillError(f"skill {skill}: unknown parameter '{key}'{suggest(key, specs)}; "
                              f"expected one of {sorted(specs)}")
     out: dict[str, Any] = {}
     for name, spec in specs.items():
@@ -144,7 +140,7 @@ def check_params(skill: str, specs: Iterable[Param], params: Mapping[str, Any]) 
             raise SkillError(f"skill {skill}: parameter '{name}' = {value!r} is "
                              f"{type(value).__name__}, expected {spec.kind.__name__}")
         if spec.choices and value not in spec.choices:
-            hint = _suggest(str(value), [str(c) for c in spec.choices])
+            hint = suggest(str(value), [str(c) for c in spec.choices])
             raise SkillError(f"skill {skill}: parameter '{name}' = {value!r} is not one of "
                              f"{list(spec.choices)}{hint}")
         out[name] = value
@@ -176,7 +172,7 @@ class SkillServer:
         """Accept a goal (pre-empting conflicting ones) or fail it at once with the reason."""
         skill = self.skills.get(goal.skill)
         if skill is None:
-            reason = f"unknown skill '{goal.skill}'{_suggest(goal.skill, self.skills)}"
+            reason = f"unknown skill '{goal.skill}'{suggest(goal.skill, self.skills)}"
             return [SkillStatus(goal.skill, goal.goal_id, SkillState.FAILED, now_ns, reason)]
         try:
             params = check_params(skill.name, skill.params, goal.params)

@@ -302,7 +302,7 @@ def cmd_experiment_waiter(args: argparse.Namespace) -> int:
     known = CONTROLLERS + ("hpomdp",)
     for c in controllers:
         if c not in known:
-            from layers.kb.errors import suggest
+            from layers.suggest import suggest
             raise CommandError(f"--controllers: unknown controller '{c}'{suggest(c, known)}; expected some of "
                                f"{', '.join(known)}")
     if args.seeds < 1 or args.jobs < 1 or not args.minutes > 0:

@@ -36,7 +36,8 @@ from layers.filter.fusion import Fusion
 from layers.filter.hmm import Hmm
 from layers.filter.holding import HoldingError, HoldingModel
 from layers.filter.region import RegionMap
-from layers.kb.errors import KbError, suggest
+from layers.kb.errors import KbError
+from layers.suggest import suggest
 from layers.kb.scenario import Scenario
 
 log = logging.getLogger(__name__)

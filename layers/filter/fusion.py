@@ -22,7 +22,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from layers.pomdp.model import suggest
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 

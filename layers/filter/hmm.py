@@ -27,7 +27,7 @@ from typing import Sequence
 
 import numpy as np
 
-from layers.pomdp.model import suggest
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 

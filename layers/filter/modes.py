@@ -63,7 +63,7 @@ from layers.filter.fusion import FeatureState, InconsistentFeatures, fuse
 from layers.filter.hmm import ImpossibleMeasurement
 from layers.filter.holding import HoldingError
 from layers.filter.region import CovarianceError, occupancy
-from layers.kb.errors import suggest
+from layers.suggest import suggest
 from layers.pomdp import belief as pomdp_belief
 from layers.pomdp.model import ImpossibleObservation, Pomdp
 

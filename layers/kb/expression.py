@@ -15,7 +15,7 @@ import math
 import re
 from typing import Callable, Mapping
 
-from layers.kb.errors import suggest
+from layers.suggest import suggest
 
 _TOKEN = re.compile(r"\s*(?:(?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)|(?P<name>[A-Za-z_]\w*)|(?P<op>[-+*/^(),]))")
 FUNCTIONS: Mapping[str, Callable[..., float]] = {

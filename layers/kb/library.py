@@ -19,7 +19,8 @@ import os
 from dataclasses import dataclass
 from pathlib import Path
 
-from layers.kb.errors import KbError, suggest
+from layers.kb.errors import KbError
+from layers.suggest import suggest
 
 ENV = "LAYERS_KB"
 MODEL_SUFFIXES = (".pomdp", ".POMDP")

@@ -44,7 +44,8 @@ from typing import Mapping
 import numpy as np
 
 from layers.kb import pattern
-from layers.kb.errors import KbError, suggest
+from layers.kb.errors import KbError
+from layers.suggest import suggest
 from layers.kb.expression import ExpressionError, evaluate
 from layers.kb.rule import load_rules
 from layers.kb.scenario import (

@@ -26,7 +26,8 @@ from __future__ import annotations
 import fnmatch
 from typing import Sequence
 
-from layers.kb.errors import Key, KbError, suggest
+from layers.kb.errors import Key, KbError
+from layers.suggest import suggest
 from layers.kb.scenario import Feature, State, Where
 
 KEEP = "="

@@ -51,7 +51,7 @@ from types import MappingProxyType
 from typing import Mapping, Sequence
 
 from layers.kb import pattern
-from layers.kb.errors import suggest
+from layers.suggest import suggest
 from layers.kb.expression import ExpressionError, evaluate
 from layers.kb.scenario import Action, Feature, NavGraph, Rule, Source, State, Where
 

@@ -24,7 +24,8 @@ from typing import Mapping
 
 import numpy as np
 
-from layers.kb.errors import Key, KbError, suggest
+from layers.kb.errors import Key, KbError
+from layers.suggest import suggest
 
 
 @dataclass(frozen=True)

@@ -61,7 +61,8 @@ from typing import Iterator
 import numpy as np
 import scipy.sparse as sp
 
-from layers.pomdp.model import TOLERANCE, ModelError, Pomdp, suggest
+from layers.pomdp.model import TOLERANCE, ModelError, Pomdp
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 

@@ -56,7 +56,8 @@ from layers.pomdp import bounds
 from layers.pomdp.backup import (
     BLOCK_ELEMENTS, Anytime, Dynamics, Lower, Solution, backup, backup_one, check, solution, store_size,
 )
-from layers.pomdp.model import Pomdp, suggest
+from layers.pomdp.model import Pomdp
+from layers.suggest import suggest
 from layers.pomdp.belief import update_batch
 from layers.pomdp.simulate import Sampler
 

@@ -14,12 +14,13 @@ Code that must work on both takes a per-action matrix with :meth:`Pomdp.trans` a
 
 from __future__ import annotations
 
-import difflib
 from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 import scipy.sparse as sp
+
+from layers.suggest import suggest
 
 TOLERANCE = 1e-6
 
@@ -41,12 +42,6 @@ class ImpossibleObservation(ValueError):
         )
         self.action = action
         self.observation = observation
-
-
-def suggest(name: str, choices: Sequence[str]) -> str:
-    """A ``; did you mean 'x'?`` suffix naming the closest valid choice, or nothing."""
-    close = difflib.get_close_matches(name, list(choices), n=1)
-    return f"; did you mean '{close[0]}'?" if close else ""
 
 
 def _names(kind: str, names: Sequence[str]) -> tuple[str, ...]:

@@ -13,7 +13,8 @@ from typing import Callable
 import numpy as np
 
 from layers.pomdp import bounds, exact, hsvi, mdp, pbvi, perseus, sarsop
-from layers.pomdp.model import ModelError, Pomdp, suggest
+from layers.pomdp.model import ModelError, Pomdp
+from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
 
 Progress = Callable[..., None]

@@ -25,7 +25,8 @@ from typing import Sequence
 
 import numpy as np
 
-from layers.pomdp.model import Pomdp, suggest
+from layers.pomdp.model import Pomdp
+from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
 
 log = logging.getLogger(__name__)

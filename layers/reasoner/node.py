@@ -28,7 +28,8 @@ import threading
 from pathlib import Path
 
 from layers.pomdp import solvers
-from layers.pomdp.model import Pomdp, suggest
+from layers.pomdp.model import Pomdp
+from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
 from layers.reasoner import policy_store
 from layers.reasoner.controller import (

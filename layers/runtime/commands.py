@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import difflib
 import json
 import logging
 import os
@@ -11,6 +10,8 @@ import signal
 import sys
 import threading
 from pathlib import Path
+
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -279,8 +280,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     args.scenario = args.scenario or run.get("scenario") or "waiter"
     args.controller = args.controller or run.get("controller") or "fpomdp"
     if args.controller not in filter_node.CONTROLLER_MODES:
-        close = difflib.get_close_matches(args.controller, list(filter_node.CONTROLLER_MODES), n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
+        hint = suggest(args.controller, filter_node.CONTROLLER_MODES)
         raise _cli_error(f"--check: unknown controller '{args.controller}'{hint} (expected one of "
                          f"{', '.join(filter_node.CONTROLLER_MODES)})")
     mode = args.filter_mode or filter_node.CONTROLLER_MODES[args.controller]

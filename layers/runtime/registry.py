@@ -15,11 +15,12 @@ it, so a test can launch a node that exists only in the test suite.
 from __future__ import annotations
 
 import argparse
-import difflib
 import importlib
 import os
 from types import ModuleType
 from typing import Callable
+
+from layers.suggest import suggest
 
 NODES: dict[str, str] = {
     "sim": "sim.node:make_node",
@@ -53,8 +54,7 @@ def nodes() -> dict[str, str]:
 def _split(name: str) -> tuple[str, str]:
     table = nodes()
     if name not in table:
-        close = difflib.get_close_matches(name, list(table), n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
+        hint = suggest(name, table)
         raise NodeUnavailable(f"unknown process '{name}'{hint} (processes: {', '.join(sorted(table))})")
     module, _, factory = table[name].partition(":")
     return module, factory

@@ -49,7 +49,8 @@ from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Collection, Mapping
 
-from layers.kb.errors import KbError, suggest
+from layers.kb.errors import KbError
+from layers.suggest import suggest
 from layers.sequencer.condition import Arith, BoolOp, Compare, Condition, Const, Name, Not
 from layers.sequencer.program import (
     Branch, Check, Expand, Node, Parallel, Program, Retry, Select, Sequence, Skill, State, Timeout, Wait,

@@ -39,12 +39,13 @@ in this execution (a retried skill gets a new id).
 
 from __future__ import annotations
 
-import difflib
 import enum
 import logging
 from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping, Union
+
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -323,9 +324,7 @@ class Execution:
     def __init__(self, programs: Mapping[str, Program], name: str,
                  args: Mapping[str, Param] | None = None, *, instance: int = 0, max_depth: int = 16) -> None:
         if name not in programs:
-            close = difflib.get_close_matches(name, list(programs), n=1)
-            hint = f"; did you mean '{close[0]}'?" if close else ""
-            raise ValueError(f"unknown program '{name}'{hint}")
+            raise ValueError(f"unknown program '{name}'{suggest(name, programs)}")
         args = MappingProxyType(dict(args or {}))
         problem = _check_args(programs[name], args)
         if problem:

@@ -15,12 +15,12 @@ Keys here are relative to the namespace (DESIGN.md, "Key expressions"): the bus 
 
 from __future__ import annotations
 
-import difflib
 import functools
 from dataclasses import dataclass
 from typing import Literal
 
 from layers.transport import keyexpr
+from layers.suggest import suggest
 from layers.transport.messages import (
     Activity, Belief, Clock, Control, ControlState, DecideRequest, Decision, Diagnostics, Executed, FaultEvent,
     Features, ForceTorque, Localization, Message, SequencerStatus, SkillGoal, SkillStatus,
@@ -97,8 +97,7 @@ STREAMS: tuple[Stream, ...] = (
 
 
 def _unknown(key: str, problem: str) -> UnknownKey:
-    close = difflib.get_close_matches(key, [s.pattern for s in STREAMS], n=1, cutoff=0.5)
-    hint = f"; did you mean '{close[0]}'?" if close else ""
+    hint = suggest(key, [s.pattern for s in STREAMS], cutoff=0.5)
     return UnknownKey(f"key '{key}' {problem}{hint}")
 
 

@@ -7,6 +7,8 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 TRANSPORT_ONLY = {"zenoh", "mcap"}
+BASE = ("layers.suggest",)
+"""Modules of the package's ground floor, which import nothing of ours: every layer may use them."""
 
 
 def imported_modules(path: Path) -> set[str]:
@@ -35,6 +37,6 @@ def test_only_transport_imports_zenoh_or_mcap():
 def test_transport_depends_on_no_other_layer():
     for path in sorted((REPO / "layers" / "transport").rglob("*.py")):
         for name in imported_modules(path):
-            if name.startswith("layers.") or name == "layers":
+            if (name.startswith("layers.") or name == "layers") and name not in BASE:
                 assert name.startswith("layers.transport"), f"{path.name} imports {name}"
             assert not name.startswith("sim"), f"{path.name} imports {name}"
