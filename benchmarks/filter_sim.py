@@ -40,7 +40,7 @@ from layers.filter.fusion import fuse
 from layers.runtime import check
 from layers.transport import codec
 from layers.transport.messages import Decision, TruthCup, TruthGesture, TruthIntent, TruthRobotPose
-from layers.transport.replay import read_recording
+from layers.transport.recording import read_recording
 from sim.scenario import true_categories
 
 FLOOR = 1e-6

@@ -44,7 +44,7 @@ sys.path.insert(0, str(REPO))
 
 from layers.transport import codec, messages as m, registry  # noqa: E402
 from layers.transport.bus import DiagnosticCounters, check_publish, receiver  # noqa: E402
-from layers.transport.replay import recording_info  # noqa: E402
+from layers.transport.recording import recording_info  # noqa: E402
 from layers.transport.zenoh_bus import ZenohBus, free_port, wait_for, wait_port  # noqa: E402
 
 KEY = "control/skill/bench/status"

@@ -69,7 +69,9 @@ HUMAN = "person"
 """Name of the (one) simulated person in truth messages."""
 
 CUP_MOVED_M = 0.005
-BELIEF_TIMEOUT_S = 2.0
+BELIEF_TIMEOUT_S = 30.0
+"""A watchdog for a consumer that is alive but hung: on a loaded machine a tick may take seconds,
+and proceeding without it would make the run depend on the wall clock."""
 CONSUMERS = {"filter": "filter/belief", "sequencer": "sequencer/status"}
 """The processes whose output for a tick ``--rate max`` waits for, and the key of that output."""
 
@@ -126,6 +128,8 @@ class SimNode(Driver):
                          bus.subscribe("sequencer/status", SequencerStatus,
                                        lambda m: self._on_done("sequencer", m.stamp_ns)),
                          bus.watch_alive(self._on_alive)]
+        for process in bus.alive():   # the watch reports the present tokens later, maybe after the first tick
+            self._on_alive(process, True)
         log.info("sim: seed %d, rate %s, %s", self.seed, "max" if self.rate is None else f"{self.rate:g}x",
                  "no end" if self.end_ns is None else f"{self.end_ns * 1e-9:g} s")
 
@@ -319,41 +323,12 @@ def check_display(environ=os.environ) -> None:
                          "(run without --gui for the headless simulator, or under xvfb-run)")
 
 
-def parse_rate(text: str) -> float | None:
-    """``--rate``: a positive factor of real time (``1``, ``20``) or ``max`` (None)."""
-    if text == "max":
-        return None
-    try:
-        rate = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is not a number or 'max'") from None
-    if not (rate > 0 and math.isfinite(rate)):
-        raise argparse.ArgumentTypeError(f"rate must be > 0 (or 'max'), got {text}")
-    return rate
-
-
-def add_flag(parser: argparse.ArgumentParser, flag: str, **kw) -> None:
-    """Add ``flag`` unless the parser has it already (``layers run`` may define ``--scenario``)."""
-    if flag not in parser._option_string_actions:
-        parser.add_argument(flag, **kw)
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of ``layers run sim`` (example: ``layers run sim --scenario waiter --rate max --minutes 5``)."""
-    add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
-             help="kb scenario (name or directory) the world is built from (default %(default)s)")
-    add_flag(parser, "--rate", type=parse_rate, default=1.0, metavar="R|max",
-             help="simulated seconds per wall second, or 'max': as fast as the filter follows (default 1)")
-    add_flag(parser, "--seed", type=int, default=0, help="seed of the world's random numbers (default %(default)s)")
-    add_flag(parser, "--world", default=None, metavar="NAME",
-             help="the scenario's world variant (kb world.toml: quiet, cafeteria, loud; default: its default)")
-    add_flag(parser, "--minutes", type=float, default=None, metavar="M",
-             help="stop after M minutes of simulated time (default: run until stopped)")
-    add_flag(parser, "--gui", action="store_true", help="open PyBullet's window")
-    add_flag(parser, "--belief-timeout", type=float, default=BELIEF_TIMEOUT_S, metavar="S",
-             help="at --rate max, wall seconds to wait for the filter's belief (default %(default)s)")
-    add_flag(parser, "--n-best", type=int, default=None, metavar="K",
-             help="(speech, activity) keep the K most likely labels (default: all)")
+    """The simulator's own flags (the run flags come from the process registry); example:
+    ``layers run sim --scenario waiter --rate max --minutes 5``."""
+    parser.add_argument("--gui", action="store_true", help="open PyBullet's window")
+    parser.add_argument("--belief-timeout", type=float, default=BELIEF_TIMEOUT_S, metavar="S",
+                        help="at --rate max, wall seconds to wait for the filter's belief (default %(default)s)")
 
 
 def load_scenario(name: str) -> Scenario:

@@ -176,16 +176,10 @@ def speech_message(stamp_ns: int, nbest: dict[str, float], heard: bool = True) -
 # ---- processes ------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of ``layers run speech`` / ``layers run activity``."""
-    from sim.node import add_flag
-
-    add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
-             help="kb scenario (name or directory) whose vocabulary must match the recogniser's (default %(default)s)")
-    add_flag(parser, "--seed", type=int, default=0, help="seed of the recogniser's random numbers (default %(default)s)")
-    add_flag(parser, "--world", default=None, metavar="NAME",
-             help="the scenario's world variant, whose recogniser accuracy is used (default: its default)")
-    add_flag(parser, "--n-best", type=int, default=None, metavar="K",
-             help="keep the K most likely labels (default: all, the exact posterior)")
+    """The recognisers' own flags (``layers run speech`` / ``layers run activity``; the run flags
+    scenario, seed and world come from the process registry)."""
+    parser.add_argument("--n-best", type=int, default=None, metavar="K",
+                        help="keep the K most likely labels (default: all, the exact posterior)")
 
 
 def _world(args: argparse.Namespace):

@@ -37,6 +37,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from layers.clock import TICK_HZ
 from sim.ambient import Ambient, OrnsteinUhlenbeck
 from sim.forcetorque import wrench
 from sim.layout import Layout, default_layout
@@ -88,7 +89,7 @@ HAND_SPEED_MPS = 0.2
 class WorldConfig:
     gui: bool = False
     physics_hz: int = 120
-    tick_hz: int = 20
+    tick_hz: int = TICK_HZ
     solver_iterations: int = 10
     cup_mass_kg: float = 0.25
     floor_friction: tuple[float, float] = (0.7, 1.0)   # drawn per reset

@@ -23,7 +23,6 @@ from pathlib import Path
 log = logging.getLogger(__name__)
 
 RAW = argparse.RawDescriptionHelpFormatter
-CONTROLLERS = ("fsm", "mdp", "pomdp", "fpomdp")
 EPILOG_REPORT = """examples:
   layers report run.mcap                       (tables and plots in run-report/)
   layers report run.mcap --out results --json  (one JSON object: the counts of that run)
@@ -64,7 +63,7 @@ def report_entry(summary: dict) -> dict:
 def cmd_report(args: argparse.Namespace) -> int:
     from layers.experiment import plots, tables, trace as trace_mod
     from layers.experiment.score import score
-    from layers.transport.replay import RecordingError, read_recording, run_metadata
+    from layers.transport.recording import RecordingError, read_recording, run_metadata
 
     try:
         _, rows = read_recording(args.file)
@@ -131,7 +130,9 @@ def _save(fig, path: Path) -> None:
 # -- experiment ----------------------------------------------------------------------------------
 
 def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--controllers", default=",".join(CONTROLLERS), metavar="A,B,...",
+    from layers.controllers import available
+
+    p.add_argument("--controllers", default=",".join(available()), metavar="A,B,...",
                    help="controllers to compare (default: %(default)s)")
     p.add_argument("--minutes", type=float, default=30.0, metavar="M",
                    help="simulated minutes per run (default: %(default)s, as in seed 001, VI.C)")
@@ -186,13 +187,15 @@ def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
     from layers.experiment import trace as trace_mod
     from layers.experiment.trace import SCORING_KEYS
     from layers.runtime import launch
-    from layers.transport.replay import read_recording
+    from layers.transport.recording import read_recording
 
     with tempfile.TemporaryDirectory(prefix="layers-experiment-") as tmp:
         record = keep if keep is not None else Path(tmp) / "run.mcap"
-        flags = spec.offered()
-        run = {"scenario": spec.scenario, "controller": spec.controller, "seed": str(spec.seed)}
-        options = launch.LaunchOptions(flags=flags, run=run, record=record, minutes=spec.minutes,
+        from layers.runtime.vocabulary import describe
+
+        values = spec.values()
+        run = describe(values)
+        options = launch.LaunchOptions(values=values, run=run, record=record, minutes=spec.minutes,
                                        log_dir=Path(tmp) / "logs")
         summary = launch.Launch(options).run()
         failed = {n: p["exit"] for n, p in summary["processes"].items() if p["exit"] not in (0, None, -15)}
@@ -298,13 +301,14 @@ def cmd_experiment_waiter(args: argparse.Namespace) -> int:
     from layers.experiment import plots, tables
     from sim.worlds import names
 
+    from layers.controllers import UnknownController, controller
+
     controllers = [c.strip() for c in args.controllers.split(",") if c.strip()]
-    known = CONTROLLERS + ("hpomdp",)
     for c in controllers:
-        if c not in known:
-            from layers.suggest import suggest
-            raise CommandError(f"--controllers: unknown controller '{c}'{suggest(c, known)}; expected some of "
-                               f"{', '.join(known)}")
+        try:
+            controller(c)
+        except UnknownController as e:
+            raise CommandError(f"--controllers: {e}") from None
     if args.seeds < 1 or args.jobs < 1 or not args.minutes > 0:
         raise CommandError("--seeds and --jobs must be >= 1 and --minutes > 0")
     worlds = [args.world]

@@ -21,8 +21,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Iterable
 
+from layers.controllers import controller
 from layers.experiment.trace import SCORING_KEYS, Trace
-from layers.runtime import registry
+from layers.runtime import processes
 from layers.transport.bus import MemoryBus
 
 log = logging.getLogger(__name__)
@@ -33,23 +34,19 @@ PROCESSES = ("filter", "reasoner", "sequencer", "speech", "activity", "sim")
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run: which scenario, controller, seed, world, for how long, with what extra flags."""
+    """One run: which scenario, controller, seed, world, for how long (the run flags of
+    :mod:`layers.runtime.vocabulary`; the rate is ``max``)."""
 
     scenario: str = "waiter"
     controller: str = "fpomdp"
     seed: int = 0
     minutes: float = 3.0
     world: str | None = None
-    flags: tuple[tuple[str, str], ...] = ()
-    """More ``(flag, value)`` pairs offered to every process that takes them (e.g. ``--policy``)."""
 
-    def offered(self) -> dict[str, str]:
-        out = {"--scenario": self.scenario, "--controller": self.controller, "--seed": str(self.seed),
-               "--rate": "max", "--minutes": str(self.minutes)}
-        if self.world is not None:
-            out["--world"] = self.world
-        out.update(dict(self.flags))
-        return out
+    def values(self) -> dict[str, object]:
+        """The run flags' values, as ``layers launch`` hands them to its processes."""
+        return {"scenario": self.scenario, "controller": self.controller, "seed": self.seed, "rate": None,
+                "minutes": self.minutes, "world": self.world}
 
 
 @dataclass
@@ -62,23 +59,16 @@ class Result:
     rejected: dict[str, dict[str, int]] = field(default_factory=dict)
 
 
-def processes(controller: str) -> tuple[str, ...]:
-    """The processes of a run under ``controller`` (the fsm controller has no reasoner)."""
-    return tuple(p for p in PROCESSES if not (p == "reasoner" and controller == "fsm"))
+def processes_of(controller_name: str) -> tuple[str, ...]:
+    """The processes of a run under ``controller_name`` (the fsm controller has no reasoner)."""
+    run_by = controller(controller_name)
+    return tuple(p for p in PROCESSES if not (p == "reasoner" and not run_by.reasoner))
 
 
-def build_node(name: str, offered: dict[str, str]):
-    """Process ``name``'s node from the flags it accepts among ``offered`` (as launch does)."""
-    from layers.runtime.commands import node_parser
-    from layers.runtime.launch import accepted_flags
-
-    accepted = accepted_flags(name)
-    argv: list[str] = []
-    for flag, value in offered.items():
-        if flag in accepted:
-            argv += [flag, value]
-    args: argparse.Namespace = node_parser(name).parse_args(argv)
-    return registry.make_node(name, args)
+def build_node(name: str, values: dict[str, object]):
+    """Process ``name``'s node from the run flags it takes among ``values``, as launch builds it."""
+    args: argparse.Namespace = processes.parser(name).parse_args(processes.run_argv(name, values))
+    return processes.make_node(name, args)
 
 
 def run(spec: RunSpec, keys: Iterable[str] = SCORING_KEYS,
@@ -87,10 +77,10 @@ def run(spec: RunSpec, keys: Iterable[str] = SCORING_KEYS,
     """Run ``spec`` on a ``MemoryBus``; the trace of ``keys``. ``progress(tick, trace)`` every
     ``every_ticks`` ticks; ``record``: also write every message to this MCAP file (the recorder
     process's node, with the run's description in its metadata, as ``layers launch --record``)."""
-    offered = spec.offered()
-    nodes = [build_node(name, offered) for name in processes(spec.controller)]
+    values = spec.values()
+    nodes = [build_node(name, values) for name in processes_of(spec.controller)]
     if record is not None:
-        from layers.runtime.recorder import RecorderNode
+        from layers.runtime.recorder_node import RecorderNode
 
         meta = {"scenario": spec.scenario, "controller": spec.controller, "seed": str(spec.seed), "rate": "max",
                 "minutes": str(spec.minutes), "bus": "memory", **({"world": spec.world} if spec.world else {})}

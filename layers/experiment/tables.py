@@ -14,7 +14,9 @@ from typing import Mapping
 
 from layers.experiment.score import COLUMNS, ROWS
 
-LABELS = {"fsm": "FSM", "mdp": "MDP", "pomdp": "POMDP", "fpomdp": "fPOMDP", "hpomdp": "H-POMDP"}
+from layers.controllers import CONTROLLERS
+
+LABELS = {name: c.label for name, c in CONTROLLERS.items()}
 
 
 def _num(v: float | None, digits: int = 1) -> str:

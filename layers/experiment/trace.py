@@ -1,7 +1,7 @@
 """A run's messages as typed sequences by key: what scoring, reports and plots read.
 
 A :class:`Trace` is built the same way from a recording (``layers report FILE.mcap``: the
-``(log_time_ns, key, bytes)`` rows of :func:`layers.transport.replay.read_recording`) and from a
+``(log_time_ns, key, bytes)`` rows of :func:`layers.transport.recording.read_recording`) and from a
 run on ``MemoryBus`` (:mod:`layers.experiment.memory` taps the same keys), so that a distributed
 run and an in-process one are scored by the same code. Only the keys listed in :data:`KEYS` are
 kept; each is decoded and validated by the codec (a payload that does not decode is counted in

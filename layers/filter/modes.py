@@ -56,6 +56,7 @@ from typing import Protocol, Sequence
 
 import numpy as np
 
+from layers.clock import TICK_NS
 from layers.filter import hmm as hmm_math
 from layers.filter import holding as holding_math
 from layers.filter.features import FORCE_TORQUE, LOCALIZATION, FeatureFilters, HmmFeature
@@ -90,7 +91,7 @@ class Rejected(ValueError):
 class TimeConfig:
     """Simulated-time behaviour of the filters (nanoseconds, SI rates)."""
 
-    tick_ns: int = 50_000_000
+    tick_ns: int = TICK_NS
     stale_after_ns: int = 1_000_000_000
     location_diffusion_m2_per_s: float = 0.05
 

@@ -23,7 +23,7 @@ a measurement that makes every state impossible, an action it does not know, a c
 backwards): each is counted with ``bus.diagnostics.count_rejected(key, reason, message)``,
 logged, and the filters keep their last good state. Staleness goes in the features message's
 ``stale`` field; the node also logs each change. The counters reach ``diagnostics/filter`` through the
-process runner (:mod:`layers.transport.process`), which publishes them every wall second.
+process runner (:mod:`layers.runtime.process`), which publishes them every wall second.
 """
 
 from __future__ import annotations
@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from layers import kb
+from layers.controllers import DEFAULT, controller
 from layers.filter import features as features_mod
 from layers.filter.modes import MODES, Mode, Rejected, TimeConfig, make
 from layers.filter.schedule import Schedule, Tick
@@ -165,32 +166,21 @@ def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = 
 GRAVITY_FRAME = "wrist_gravity"
 """The wrench axes the holding filter needs: the map's, z up (see messages.ForceTorque)."""
 
-CONTROLLER_MODES = {"fpomdp": "fpomdp", "hpomdp": "fpomdp", "pomdp": "pomdp", "mdp": "mdp", "fsm": "fpomdp"}
-"""The belief each controller decides on (DESIGN.md, Controllers); the FSM branches on features."""
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The filter's flags: ``--controller`` as every process of a run has it, and an override."""
-    try:
-        parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
-    except argparse.ArgumentError:
-        pass  # the runtime's common flags already have it
-    parser.add_argument("--controller", choices=tuple(CONTROLLER_MODES), default="fpomdp",
-                        help="the run's controller (DESIGN.md, Controllers), which picks the filter mode: "
-                             + ", ".join(f"{c} -> {m}" for c, m in CONTROLLER_MODES.items()) + " (default: %(default)s)")
+    """The filter's own flags (the run's ``--scenario`` and ``--controller``, which picks the mode,
+    come from the process registry)."""
     parser.add_argument("--filter-mode", dest="filter_mode", choices=MODES, default=None,
-                        help="override the mode: fused feature filters (fpomdp), classic Bayes update with the "
-                             "kb model (pomdp), or its most likely state (mdp)")
-    g = parser.add_argument_group("filter time (simulated)")
-    g.add_argument("--stale-after-s", type=float, default=1.0,
-                   help="a feature whose sensor is silent this long is reported stale (default: %(default)s)")
-    g.add_argument("--location-diffusion", type=float, default=0.05, metavar="M2_PER_S",
-                   help="growth of a stale localisation's x and y variances, m^2/s (default: %(default)s)")
+                        help="override the controller's mode: fused feature filters (fpomdp), classic Bayes "
+                             "update with the kb model (pomdp), or its most likely state (mdp)")
+    parser.add_argument("--stale-after-s", type=float, default=1.0,
+                        help="a feature whose sensor is silent this long is reported stale (default: %(default)s)")
+    parser.add_argument("--location-diffusion", type=float, default=0.05, metavar="M2_PER_S",
+                        help="growth of a stale localisation's x and y variances, m^2/s (default: %(default)s)")
 
 
 def make_node(args: argparse.Namespace) -> Node:
     """The filter node from the flags of :func:`add_arguments`."""
     config = TimeConfig(stale_after_ns=int(round(getattr(args, "stale_after_s", 1.0) * 1e9)),
                         location_diffusion_m2_per_s=getattr(args, "location_diffusion", 0.05))
-    mode = getattr(args, "filter_mode", None) or CONTROLLER_MODES[getattr(args, "controller", "fpomdp")]
+    mode = getattr(args, "filter_mode", None) or controller(getattr(args, "controller", DEFAULT)).filter_mode
     return build_node(args.scenario, mode, config)

@@ -43,6 +43,7 @@ from typing import Mapping
 
 import numpy as np
 
+from layers.clock import TICK_S
 from layers.kb import pattern
 from layers.kb.errors import KbError
 from layers.suggest import suggest
@@ -479,7 +480,7 @@ def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str
         init = spec.get("initial", "uniform")
         iw = Where(hw.path, (*hw.key, "initial"))
         b0 = np.full(len(S), 1.0 / len(S)) if init == "uniform" else _distribution(iw, init, S, f"categories of '{f.name}'", params)
-        step = _number(Where(hw.path, (*hw.key, "step_s")), spec.get("step_s", 0.05), "seconds per step", 0.0)
+        step = _number(Where(hw.path, (*hw.key, "step_s")), spec.get("step_s", TICK_S), "seconds per step", 0.0)
         for arr in (T, O, b0):
             arr.setflags(write=False)
         out[name] = Hmm(name, f.name, src.name, S, utts, src.categories, T, O, b0,

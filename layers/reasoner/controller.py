@@ -25,14 +25,13 @@ from typing import Sequence
 
 import numpy as np
 
+from layers import controllers
 from layers.pomdp.model import Pomdp
 from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("fpomdp", "pomdp", "mdp", "hpomdp", "fsm")
-REASONER_CONTROLLERS = ("fpomdp", "pomdp", "mdp")
 PROB_TOLERANCE = 1e-6
 
 
@@ -126,15 +125,14 @@ class Controller:
 
 
 def check_controller(name: str) -> str:
-    """``name`` if the reasoner can run that controller, else :class:`ControllerError` saying why."""
-    if name == "hpomdp":
-        raise ControllerError("controller 'hpomdp' is not available yet: the hierarchical policy (H-POMDP, "
-                              "seed 000) comes with a later issue; use fpomdp, pomdp or mdp")
-    if name == "fsm":
-        raise ControllerError("controller 'fsm' needs no reasoner: run the sequencer with --controller fsm")
-    if name not in REASONER_CONTROLLERS:
-        raise ControllerError(f"unknown controller '{name}'{suggest(name, list(CONTROLLERS))}; "
-                              f"expected one of {', '.join(REASONER_CONTROLLERS)}")
+    """``name`` if the reasoner can run that controller (layers.controllers), else
+    :class:`ControllerError` saying why."""
+    try:
+        c = controllers.controller(name)
+    except controllers.UnknownController as e:
+        raise ControllerError(str(e)) from None
+    if not c.reasoner:
+        raise ControllerError(f"controller '{name}' needs no reasoner: the sequencer runs it on its own")
     return name
 
 

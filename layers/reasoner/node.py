@@ -33,7 +33,7 @@ from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
 from layers.reasoner import policy_store
 from layers.reasoner.controller import (
-    REASONER_CONTROLLERS, BeliefError, Controller, ControllerError, check_controller, make_controller,
+    BeliefError, Controller, ControllerError, check_controller, make_controller,
 )
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import DecideRequest, Decision
@@ -176,10 +176,8 @@ def _guaranteed(policy: AlphaPolicy, model: Pomdp) -> float:
 # -- the process ---------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The reasoner's own flags."""
-    parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
-    parser.add_argument("--controller", default="fpomdp", choices=(*REASONER_CONTROLLERS, "hpomdp", "fsm"),
-                        help="decision rule (default: %(default)s); hpomdp is not available yet, fsm needs no reasoner")
+    """The reasoner's own flags (the run's ``--scenario`` and ``--controller``, its decision rule,
+    come from the process registry)."""
     parser.add_argument("--solver", default=None, metavar="NAME",
                         help="solver when no policy is found (default: the best point-based solver "
                              "registered, else fib; 'mdp' for --controller mdp)")

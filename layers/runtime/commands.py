@@ -11,7 +11,6 @@ import sys
 import threading
 from pathlib import Path
 
-from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -62,35 +61,22 @@ def _cli_error(text: str) -> Exception:
 
 
 # run -------------------------------------------------------------------------------------
-def node_parser(name: str) -> argparse.ArgumentParser:
-    """The parser of ``layers run NAME``: the node's flags, then the transport flags."""
-    from layers.runtime import registry
-    from layers.transport import zenoh_bus
-
-    parser = argparse.ArgumentParser(prog=f"layers run {name}", formatter_class=RAW,
-                                     description=f"Run process '{name}' on a Zenoh bus until SIGINT/SIGTERM.")
-    zenoh_bus.add_arguments(parser)  # first: a node's add_arguments may check for clashes with them
-    parser.add_argument("-v", "--verbose", action="store_true", help="log debug messages (and Zenoh's at info)")
-    registry.add_node_arguments(name, parser)
-    return parser
-
-
 def run_node(name: str, argv: list[str], verbose: bool = False) -> int:
     """``layers run NAME ARGV...``: build the node from its flags and run it as this process."""
-    from layers.runtime import registry
-    from layers.transport import process, zenoh_bus
+    from layers.runtime import process, processes
+    from layers.transport import zenoh_bus
 
     if name == "router":
         return cmd_router(router_parser().parse_args(argv))
     process.die_with_parent()  # before the factory, which may take long (a policy to solve)
     try:
-        parser = node_parser(name)
+        parser = processes.parser(name)
         args = parser.parse_args(argv)
         args.verbose = args.verbose or verbose
         if args.verbose:
             logging.getLogger().setLevel(logging.DEBUG)
-        node = registry.make_node(name, args)
-    except registry.NodeUnavailable as e:
+        node = processes.make_node(name, args)
+    except processes.NodeUnavailable as e:
         raise _cli_error(str(e)) from None
     try:
         code = process.run_process(node, args, process=name)
@@ -130,10 +116,11 @@ def router_parser() -> argparse.ArgumentParser:
 
 
 def cmd_router(args: argparse.Namespace) -> int:
-    from layers.transport import process, zenoh_bus
+    from layers.runtime import process
+    from layers.transport import zenoh_bus
 
     process.die_with_parent()
-    process.configure_zenoh_log(bool(getattr(args, "verbose", False)))
+    zenoh_bus.configure_log(bool(getattr(args, "verbose", False)))
     listen = args.listen or [zenoh_bus.DEFAULT_ENDPOINT]
     stop = threading.Event()
     with process.Signals(stop):  # a router that cannot close within the deadline exits anyway
@@ -141,7 +128,7 @@ def cmd_router(args: argparse.Namespace) -> int:
             zenoh_bus.run_router(listen, args.zenoh_config, stop)
         except zenoh_bus.ConfigError as e:
             raise _cli_error(str(e)) from None
-        except zenoh_bus.zenoh.ZError as e:
+        except zenoh_bus.ZError as e:
             raise _cli_error(f"cannot start the router on {', '.join(listen)}: {e}") from None
     return 0
 
@@ -152,27 +139,23 @@ def _progress(text: str) -> None:
 
 
 def launch_system(args: argparse.Namespace, record: Path | None) -> int:
-    from layers.runtime import launch, registry
+    from layers.runtime import launch, processes, vocabulary
 
-    flags = {"--scenario": args.scenario, "--controller": args.controller, "--minutes": args.minutes,
-             "--rate": args.rate, "--seed": args.seed}
+    values = vocabulary.values(args)
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
-    run = {"scenario": args.scenario, "controller": args.controller or "fpomdp",
-           "seed": 0 if args.seed is None else args.seed,  # the processes' defaults when not given
-           "rate": args.rate or "1", "minutes": args.minutes}
     options = launch.LaunchOptions(
-        nodes=nodes, flags=flags, run={k: str(v) for k, v in run.items() if v is not None}, record=record, restart=args.restart, minutes=args.minutes,
-        namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
+        nodes=nodes, values=values, run=vocabulary.describe(values), record=record, restart=args.restart,
+        minutes=args.minutes, namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
         timeout_s=args.timeout, verbose=args.verbose, progress=None if args.json else _progress,
     )
     try:
         runner = launch.Launch(options)
-    except registry.NodeUnavailable as e:
+    except processes.NodeUnavailable as e:
         raise _cli_error(str(e)) from None
     if not args.json:
         skipped = "".join(f"\n  skipped {n}: {why}" for n, why in runner.skipped.items())
         _progress(f"launching {', '.join(runner.nodes)} on {runner.endpoint}{skipped}")
-    from layers.transport import process
+    from layers.runtime import process
 
     stop = threading.Event()
     # no exit deadline: launch itself takes its time to stop its children, SIGKILL after a grace
@@ -183,7 +166,7 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
         except launch.LaunchError as e:
             raise _cli_error(str(e)) from None
     if record is not None and record.exists():
-        from layers.transport.replay import RecordingError, recording_info
+        from layers.transport.recording import RecordingError, recording_info
 
         try:
             info = recording_info(record)
@@ -200,19 +183,15 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
 
 
 def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
+    from layers.runtime.vocabulary import add_run_flags
     from layers.transport import registry
 
     if not demo:
-        p.add_argument("scenario", metavar="SCENARIO", help="a scenario of kb/, e.g. waiter")
-    p.add_argument("--controller", default="fpomdp" if demo else None, metavar="NAME",
-                   help="fsm, mdp, pomdp, fpomdp or hpomdp" + (" (default fpomdp)" if demo else ""))
-    p.add_argument("--minutes", type=float, default=3.0 if demo else None, metavar="M",
-                   help="simulated minutes to run" + (" (default 3)" if demo else ""))
-    p.add_argument("--rate", default="max" if demo else None, metavar="R",
-                   help="simulated seconds per wall second, or 'max'" + (" (default max)" if demo else ""))
-    p.add_argument("--seed", type=int, default=0 if demo else None, metavar="K", help="random seed")
-    if not demo:
+        p.add_argument("scenario", metavar="SCENARIO", help="a scenario (layers kb list), e.g. waiter")
+        add_run_flags(p, ("controller", "seed", "rate", "minutes", "world"))
         p.add_argument("--record", metavar="FILE.mcap", help="record everything to FILE.mcap")
+    else:
+        add_run_flags(p, ("controller", "seed", "rate", "minutes", "world"), rate=None, minutes=3.0)
     p.add_argument("--restart", action="store_true", help="restart a process that dies")
     p.add_argument("--nodes", metavar="A,B,...",
                    help="processes to start, in order (default: every available one, the simulator last)")
@@ -227,7 +206,7 @@ def cmd_launch(args: argparse.Namespace) -> int:
 
 
 def cmd_demo(args: argparse.Namespace) -> int:
-    from layers.runtime.recorder import default_path
+    from layers.runtime.recorder_node import default_path
 
     args.scenario = "waiter"
     return launch_system(args, default_path("demo"))
@@ -265,11 +244,12 @@ def cmd_check(args: argparse.Namespace) -> int:
     (:mod:`layers.runtime.check`); 0 when the recording is reproduced, 1 at the first divergence.
     The scenario and controller are the flags', else those the recording's metadata names (a
     launch writes them), else waiter and fpomdp."""
+    from layers.controllers import UnknownController, controller
     from layers.filter import node as filter_node
     from layers.reasoner import node as reasoner_node
     from layers.reasoner.controller import ControllerError
     from layers.runtime import check
-    from layers.transport.replay import RecordingError, read_recording, run_metadata
+    from layers.transport.recording import RecordingError, read_recording, run_metadata
 
     try:
         namespace, rows = read_recording(args.file)
@@ -279,15 +259,15 @@ def cmd_check(args: argparse.Namespace) -> int:
     # a flag given wins; else what the recording says of its run; else the defaults
     args.scenario = args.scenario or run.get("scenario") or "waiter"
     args.controller = args.controller or run.get("controller") or "fpomdp"
-    if args.controller not in filter_node.CONTROLLER_MODES:
-        hint = suggest(args.controller, filter_node.CONTROLLER_MODES)
-        raise _cli_error(f"--check: unknown controller '{args.controller}'{hint} (expected one of "
-                         f"{', '.join(filter_node.CONTROLLER_MODES)})")
-    mode = args.filter_mode or filter_node.CONTROLLER_MODES[args.controller]
+    try:
+        run_by = controller(args.controller)
+    except UnknownController as e:
+        raise _cli_error(f"--check: {e}") from None
+    mode = args.filter_mode or run_by.filter_mode
     decide, policy = None, "no reasoner (fsm)"
     try:
         node = filter_node.build_node(args.scenario, mode)
-        if args.controller != "fsm":
+        if run_by.reasoner:
             reasoner = reasoner_node.build(args.scenario, args.controller, policy=args.policy)
             policy = f"policy from {reasoner.loaded.source} (fingerprint {reasoner.loaded.fingerprint[:16]})"
             decide = _decider(reasoner.controller)
@@ -300,14 +280,14 @@ def cmd_check(args: argparse.Namespace) -> int:
 
 
 def cmd_replay(args: argparse.Namespace) -> int:
-    from layers.runtime import replay
-    from layers.transport import process, zenoh_bus
-    from layers.transport.replay import RecordingError
+    from layers.runtime import process, replay_node
+    from layers.transport import zenoh_bus
+    from layers.transport.recording import RecordingError
 
     if getattr(args, "check", False):
         return cmd_check(args)
     try:
-        node = replay.make_node(args)
+        node = replay_node.make_node(args)
     except RecordingError as e:
         raise _cli_error(str(e)) from None
     if args.namespace is None:
@@ -321,7 +301,7 @@ def cmd_replay(args: argparse.Namespace) -> int:
 
 
 def info_dict(path: str) -> dict:
-    from layers.transport.replay import recording_info
+    from layers.transport.recording import recording_info
 
     info = recording_info(path)
     seconds = info.duration_ns / 1e9
@@ -355,9 +335,9 @@ def cmd_info(args: argparse.Namespace) -> int:
 # registration ---------------------------------------------------------------------------------
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Register this package's subcommands on the ``layers`` parser."""
-    from layers.runtime.recorder import add_selection_arguments
-    from layers.runtime.registry import NODES
-    from layers.runtime.replay import add_arguments as add_replay_arguments
+    from layers.runtime.processes import NODES
+    from layers.runtime.recorder_node import add_selection_arguments
+    from layers.runtime.replay_node import add_arguments as add_replay_arguments
     from layers.transport import zenoh_bus
 
     r = sub.add_parser("run", help="run one process (a node) until SIGINT/SIGTERM", epilog=EPILOG_RUN,

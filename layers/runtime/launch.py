@@ -34,8 +34,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable, Sequence
 
-from layers.runtime import registry
-from layers.transport.process import PARENT_ENV
+from layers.controllers import DEFAULT, controller
+from layers.runtime import processes
+from layers.runtime.process import PARENT_ENV
 from layers.transport.messages import Clock, Decision, Diagnostics, Executed
 from layers.transport.zenoh_bus import ZenohBus, free_port, wait_port
 
@@ -113,20 +114,13 @@ def stop_children(children: Sequence[Child], timeout_s: float = STOP_TIMEOUT_S) 
         child.popen.wait()
 
 
-def accepted_flags(name: str) -> set[str]:
-    """The option strings process ``name``'s parser accepts."""
-    from layers.runtime.commands import node_parser
-
-    parser = node_parser(name)
-    return set(parser._option_string_actions)
-
-
 @dataclass
 class LaunchOptions:
-    """What to launch. ``flags`` are offered to every process that accepts them (``--scenario``...)."""
+    """What to launch. ``values`` are the run flags (:mod:`layers.runtime.vocabulary`, name ->
+    parsed value): each process gets those it takes (:func:`layers.runtime.processes.run_argv`)."""
 
     nodes: tuple[str, ...] | None = None
-    flags: dict[str, str] = field(default_factory=dict)
+    values: dict[str, object] = field(default_factory=dict)
     run: dict[str, str] = field(default_factory=dict)
     """What the recording's metadata says of the run (scenario, controller, seed ...)."""
     record: Path | None = None
@@ -213,17 +207,18 @@ class Launch:
     def _select_nodes(self) -> tuple[str, ...]:
         if self.options.nodes:
             for name in self.options.nodes:
-                registry.factory(name)  # NodeUnavailable with a clear message
+                processes.factory(name)  # NodeUnavailable with a clear message
             nodes = list(self.options.nodes)
         else:
             nodes = []
+            run_by = controller(str(self.options.values.get("controller") or DEFAULT))
             for name in DEFAULT_NODES:
-                if name == "reasoner" and self.options.flags.get("--controller") == "fsm":
-                    self.skipped[name] = "the fsm controller decides without a reasoner"
+                if name == "reasoner" and not run_by.reasoner:
+                    self.skipped[name] = f"the {run_by.name} controller decides without a reasoner"
                     continue
                 try:
-                    registry.factory(name)
-                except registry.NodeUnavailable as e:
+                    processes.factory(name)
+                except processes.NodeUnavailable as e:
                     if name == "sim":
                         raise
                     self.skipped[name] = str(e)
@@ -236,14 +231,9 @@ class Launch:
         base = [sys.executable, "-P", "-m", "layers.cli"] + (["-v"] if self.options.verbose else [])
         if name == "router":
             return base + ["router", "--listen", self.endpoint]
-        argv = base + ["run", name]
-        accepted = accepted_flags(name)
-        flags = dict(self.options.flags)
+        argv = base + ["run", name] + processes.run_argv(name, self.options.values)
         if name == "recorder":
-            flags["--out"] = str(self.options.record)
-        for flag, value in flags.items():
-            if value is not None and flag in accepted:
-                argv += [flag, str(value)]
+            argv += ["--out", str(self.options.record)]
         if name == "recorder":  # the run's description, for replay --check and info
             for key, value in self.options.run.items():
                 argv += ["--meta", f"{key}={value}"]
@@ -371,11 +361,11 @@ class Launch:
         programs: dict[str, dict[str, int]] = {}
         for (action, outcome), n in sorted(o.programs.items()):
             programs.setdefault(action, {})[outcome] = n
-        processes = {}
+        per_process = {}
         for name, child in self.children.items():
             codes = child.exit_codes + ([child.popen.returncode] if child.popen is not None else [])
             d = o.diagnostics.get(name)
-            processes[name] = {
+            per_process[name] = {
                 "pid": child.popen.pid if child.popen is not None else None,
                 "exit": codes[-1] if codes else None, "restarts": child.restarts, "log": str(child.log_path),
                 "received": _count(d.received) if d else None,
@@ -388,7 +378,7 @@ class Launch:
             "simulated_s": sim_s, "simulated_min": round(sim_s / 60, 4), "wall_s": round(self.wall_s, 3),
             "real_time_factor": round(span_s / self.wall_s, 3) if self.wall_s > 0 else None,
             "decisions": o.decisions, "programs": programs, "programs_total": sum(o.programs.values()),
-            "processes": processes, "events": self.events,
+            "processes": per_process, "events": self.events,
             "recording": str(self.options.record) if self.options.record else None,
             "log_dir": str(self.log_dir), "endpoint": self.endpoint,
         }

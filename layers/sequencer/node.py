@@ -8,7 +8,8 @@
   for the belief (``fsm``: the feature state) stamped with it, so it decides on the belief of
   that tick whatever the order of arrival (a newer clock runs a waiting tick first);
 - queries ``reasoner/decide`` with the latest belief each time a program has finished
-  (``--decide-timeout`` wall seconds; no answer: the safe action, then ask again);
+  (``--decide-timeout`` wall seconds, :data:`WATCHDOG_S` at ``--rate max``, where the simulator
+  waits for the sequencer anyway; no answer: the safe action, then ask again);
 - publishes ``control/skill/{skill}/goal`` (a cancel is the goal's id with ``cancel=True`` and
   the reason in ``params["reason"]``) and every finished action on ``sequencer/executed`` as
   they happen, and at the end of each tick, on ``sequencer/status``, every node state change of
@@ -29,6 +30,7 @@ import logging
 from pathlib import Path
 from typing import Mapping
 
+from layers import controllers
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
 from layers.sequencer.program import Program, StartGoal
 from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
@@ -39,8 +41,12 @@ from layers.transport.node import Node
 
 log = logging.getLogger(__name__)
 
-CONTROLLERS = ("fpomdp", "pomdp", "mdp", "hpomdp", "fsm")
 DECIDE_TIMEOUT_S = 0.5
+WATCHDOG_S = 30.0
+"""At ``--rate max`` (a clock with rate 0) the simulator waits for this tick's status, so a slow
+reasoner (a loaded machine) only slows the run: the decide query waits this long, a watchdog for
+a reasoner that is alive but hung, not ``--decide-timeout``, which would make the decision depend
+on the wall clock."""
 
 
 class SequencerNode(Node):
@@ -51,6 +57,7 @@ class SequencerNode(Node):
     def __init__(self, executive: Executive, *, decide_timeout_s: float = DECIDE_TIMEOUT_S) -> None:
         self.executive = executive
         self.decide_timeout_s = decide_timeout_s
+        self.lockstep = False                # the clock says --rate max: wait for the reasoner
         self.now_ns: int | None = None
         self.failed_queries: dict[str, int] = {}
         self._belief: Belief | None = None
@@ -67,6 +74,8 @@ class SequencerNode(Node):
         for key, kind, cb in subs:
             self._handles.append(bus.subscribe(key, kind, cb))
         self._handles.append(bus.watch_alive(self._on_alive))
+        if "filter" in bus.alive():   # known now, not when the watch reports it (maybe after the first clock)
+            self._filter_alive = True
         log.info("sequencer (%s) started on namespace %s", self.executive.mode, bus.namespace)
 
     def close(self) -> None:
@@ -109,6 +118,7 @@ class SequencerNode(Node):
         self._tick(now)
 
     def _on_clock(self, msg: Clock) -> None:
+        self.lockstep = msg.rate == 0.0
         if self.now_ns is not None and msg.stamp_ns <= self.now_ns:
             if msg.stamp_ns < self.now_ns:   # an equal stamp is the latched clock delivered again
                 log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)
@@ -142,7 +152,7 @@ class SequencerNode(Node):
             belief = Belief(stamp_ns=snap.stamp_ns, states=snap.states, probs=snap.probs)
         try:
             d = self._bus.query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision,
-                                self.decide_timeout_s)
+                                WATCHDOG_S if self.lockstep else self.decide_timeout_s)
         except (QueryTimeout, QueryError) as exc:
             kind = "timeout" if isinstance(exc, QueryTimeout) else "error"
             self.failed_queries[kind] = self.failed_queries.get(kind, 0) + 1
@@ -174,10 +184,8 @@ def _params(params: Mapping) -> dict:
 # -- the process ---------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """The sequencer's own flags."""
-    parser.add_argument("--scenario", default="waiter", help="kb scenario name or directory (default: %(default)s)")
-    parser.add_argument("--controller", default="fpomdp", choices=CONTROLLERS,
-                        help="fsm: run the fsm program, no reasoner; else ask the reasoner (default: %(default)s)")
+    """The sequencer's own flags (the run's ``--scenario`` and ``--controller``, under which it runs
+    the fsm program or asks the reasoner, come from the process registry)."""
     parser.add_argument("--stale-after", type=float, default=1.0, metavar="S",
                         help="simulated seconds after which a belief is too old to act on (default: %(default)s)")
     parser.add_argument("--decide-timeout", type=float, default=DECIDE_TIMEOUT_S, metavar="S",
@@ -201,17 +209,13 @@ def load_scenario(root: Path) -> tuple[Mapping[str, Program], dict, str | None]:
 
 def build(scenario: str | Path, controller: str = "fpomdp", *, stale_after_s: float = 1.0,
           decide_timeout_s: float = DECIDE_TIMEOUT_S, safe_action: str | None = None) -> SequencerNode:
-    if controller == "hpomdp":
-        raise ValueError("controller 'hpomdp' is not available yet: the hierarchical policy (H-POMDP, seed 000) "
-                         "comes with a later issue; use fpomdp, pomdp, mdp or fsm")
-    if controller not in CONTROLLERS:
-        raise ValueError(f"unknown controller '{controller}'; expected one of {', '.join(CONTROLLERS)}")
+    run_by = controllers.controller(controller)   # UnknownController (a ValueError) says why not
     from layers import kb
 
     programs, actions, kb_safe = load_scenario(kb.find(scenario))
     safe = safe_action or kb_safe or "idle"
     config = Config(stale_ns=round(stale_after_s * 1e9), safe_action=safe)
-    mode = "fsm" if controller == "fsm" else "reasoner"
+    mode = "reasoner" if run_by.reasoner else "fsm"
     return SequencerNode(Executive(programs, actions, mode=mode, config=config), decide_timeout_s=decide_timeout_s)
 
 

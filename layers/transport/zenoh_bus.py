@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import ipaddress
 import json
+import os
 import logging
 import queue
 import re
@@ -510,6 +511,26 @@ class ZenohBus(SessionBase):
                 self._handles.clear()
                 self._publishers.clear()
                 self.session.close()
+
+
+ZError = zenoh.ZError
+"""What Zenoh raises (for callers that must not import zenoh)."""
+_zenoh_log_configured = False
+
+
+def configure_log(verbose: bool) -> None:
+    """Send Zenoh's log to stdout: level ``info`` with ``verbose``, else only if ``RUST_LOG`` is set.
+
+    (Zenoh's Python API can only send its log to stdout, ``zenoh.init_log_from_env_or``, not to
+    Python's ``logging``.)"""
+    global _zenoh_log_configured
+    if _zenoh_log_configured:
+        return
+    _zenoh_log_configured = True
+    if verbose:
+        zenoh.init_log_from_env_or("info")
+    elif os.environ.get("RUST_LOG"):
+        zenoh.try_init_log_from_env()
 
 
 def add_arguments(parser, default_mode: Mode | None = None) -> None:

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 
 import numpy as np
 import pytest
@@ -10,6 +9,7 @@ import pytest
 from layers.filter import node as filter_node
 from layers.filter.modes import FpomdpMode, MdpMode, PomdpMode, TimeConfig
 from layers.transport.bus import MemoryBus
+from layers.runtime import processes
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, Speech,
 )
@@ -200,8 +200,7 @@ def test_close_unsubscribes():
 def test_the_controller_picks_the_mode_and_filter_mode_overrides_it():
     from layers.filter.modes import FpomdpMode, PomdpMode
 
-    parser = argparse.ArgumentParser()
-    filter_node.add_arguments(parser)
+    parser = processes.parser("filter")
     args = parser.parse_args(["--scenario", "waiter", "--controller", "mdp", "--stale-after-s", "2.5"])
     node = filter_node.make_node(args)
     assert isinstance(node, filter_node.FilterNode) and node.name == "filter"
@@ -214,11 +213,7 @@ def test_the_controller_picks_the_mode_and_filter_mode_overrides_it():
 
 
 def test_arguments_beside_the_transport_flags():
-    from layers.transport.zenoh_bus import add_arguments as transport_arguments
-
-    parser = argparse.ArgumentParser()
-    transport_arguments(parser)
-    filter_node.add_arguments(parser)
+    parser = processes.parser("filter")
     args = parser.parse_args(["--mode", "client", "--controller", "pomdp"])
     assert (args.mode, args.controller) == ("client", "pomdp")
 

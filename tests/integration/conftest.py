@@ -19,7 +19,7 @@ import pytest
 from mcap.reader import make_reader
 
 from layers.transport import codec, keyexpr, registry
-from layers.transport.replay import read_recording
+from layers.transport.recording import read_recording
 from tests.conftest import REPO
 from tests.runtime.conftest import children_of, client, router, spawn  # noqa: F401  (fixtures used here)
 

@@ -19,7 +19,7 @@ import threading
 import pytest
 
 from layers.transport.messages import Belief, Clock, Decision
-from layers.transport.replay import recording_info, run_metadata
+from layers.transport.recording import recording_info, run_metadata
 from tests.integration.conftest import REFERENCE, TICK_HZ, belief_rate_hz, check_schemas, layers, stamps
 
 

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import collections
 
-from layers.transport.replay import read_recording
+from layers.transport.recording import read_recording
 from tests.integration.conftest import launch
 
 MINUTES = 0.4

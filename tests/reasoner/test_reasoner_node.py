@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import argparse
 import shutil
 from pathlib import Path
 
@@ -21,6 +20,7 @@ from layers.reasoner.controller import ControllerError
 from layers.transport import codec
 from layers.transport.bus import MemoryBus, QueryError, QueryFailed
 from layers.transport.messages import Belief, DecideRequest, Decision
+from layers.runtime import processes
 
 WAITER = Path(__file__).resolve().parents[2] / "kb" / "waiter"
 
@@ -150,8 +150,7 @@ def test_the_mdp_controller_solves_the_mdp_and_acts_on_the_most_likely_state(sce
 
 
 def test_flags_make_the_node_and_hpomdp_is_not_available_yet(scenario, tmp_path):
-    parser = argparse.ArgumentParser()
-    rnode.add_arguments(parser)
+    parser = processes.parser("reasoner")
     args = parser.parse_args(["--scenario", str(scenario), "--controller", "pomdp", "--solver", "qmdp",
                               "--time-limit", "5", "--cache", str(tmp_path / "c")])
     n = rnode.make_node(args)
@@ -170,8 +169,7 @@ def test_ship_writes_the_scenarios_policy_with_the_models_fingerprint(scenario, 
     assert f"{scenario / 'policy.npz'}: 12 vectors by qmdp" in capsys.readouterr().out
     n = rnode.build(scenario, "fpomdp", solver="fib", cache=scenario / "cache")
     assert n.source == "kb" and n.loaded.solver == "qmdp"
-    parser = argparse.ArgumentParser()
-    rnode.add_arguments(parser)
+    parser = processes.parser("reasoner")
     with pytest.raises(ControllerError, match="controller 'fsm' needs no reasoner"):
         rnode.make_node(parser.parse_args(["--scenario", str(scenario), "--controller", "fsm"]))
 

@@ -10,6 +10,8 @@ from layers.transport.bus import Bus
 from layers.transport.messages import Clock, Decision, Executed
 
 TICK_NS = 50_000_000
+RUN_FLAGS = ("minutes", "rate")
+"""The run flags these nodes take (layers/runtime/processes.py)."""
 
 
 class Ticker:
@@ -44,8 +46,6 @@ class Ticker:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--minutes", type=float, default=0.05)
-    parser.add_argument("--rate", type=float, default=10.0)
     parser.add_argument("--crash-after", type=float, default=None)
     parser.add_argument("--idle", action="store_true", help="do nothing until stopped")
 
@@ -61,7 +61,7 @@ class Idle:
 def make_ticker(args: argparse.Namespace):
     if args.idle:
         return Idle("ticker")
-    return Ticker("ticker", args.minutes, args.rate, args.crash_after)
+    return Ticker("ticker", args.minutes or 0.05, args.rate or 1000.0, args.crash_after)
 
 
 def make_crasher(args: argparse.Namespace):

@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from layers.transport.replay import recording_info
+from layers.transport.recording import recording_info
 from tests.conftest import REPO
 from tests.runtime.conftest import TEST_NODES, children_of
 

@@ -12,11 +12,11 @@ import time
 import pytest
 
 from layers.cli import main
-from layers.runtime import registry
+from layers.runtime import processes
 from layers.transport import messages as m
 from layers.transport.bus import MemoryBus
 from layers.transport.node import Node
-from layers.transport.process import NodeFailed, serve
+from layers.runtime.process import NodeFailed, serve
 from layers.transport.zenoh_bus import wait_for
 from tests.conftest import REPO
 
@@ -72,14 +72,14 @@ def test_replay_of_a_missing_file_is_one_line(capsys, tmp_path):
 
 
 def test_registry_entries(monkeypatch):
-    assert set(registry.NODES) >= {"sim", "speech", "activity", "filter", "reasoner", "sequencer", "recorder"}
-    assert registry.available("recorder")
-    monkeypatch.setenv(registry.ENV, "broken")
-    with pytest.raises(registry.NodeUnavailable, match="entry 'broken' is not of the form name=module:factory"):
-        registry.nodes()
-    monkeypatch.setenv(registry.ENV, "t=tests.runtime.nodes:no_factory")
-    with pytest.raises(registry.NodeUnavailable, match="tests.runtime.nodes has no 'no_factory' yet"):
-        registry.factory("t")
+    assert set(processes.NODES) >= {"sim", "speech", "activity", "filter", "reasoner", "sequencer", "recorder"}
+    assert processes.available("recorder")
+    monkeypatch.setenv(processes.ENV, "broken")
+    with pytest.raises(processes.NodeUnavailable, match="entry 'broken' is not of the form name=module:factory"):
+        processes.processes()
+    monkeypatch.setenv(processes.ENV, "t=tests.runtime.nodes:no_factory")
+    with pytest.raises(processes.NodeUnavailable, match="tests.runtime.nodes has no 'no_factory' yet"):
+        processes.factory("t")
 
 
 class _Raises:

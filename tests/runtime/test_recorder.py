@@ -11,10 +11,10 @@ import time
 
 import pytest
 
-from layers.runtime.recorder import RecorderNode
+from layers.runtime.recorder_node import RecorderNode
 from layers.transport import messages as m
 from layers.transport.bus import MemoryBus, QueryError
-from layers.transport.replay import read_recording, recording_info
+from layers.transport.recording import read_recording, recording_info
 from layers.transport.zenoh_bus import wait_for
 from tests.conftest import REPO
 

@@ -7,10 +7,10 @@ import time
 
 import pytest
 
-from layers.runtime.replay import ReplayNode
+from layers.runtime.replay_node import ReplayNode
 from layers.transport import codec, messages as m
 from layers.transport.bus import MemoryBus
-from layers.transport.recorder import Recorder
+from layers.transport.recording import Recorder
 from layers.transport.zenoh_bus import wait_for
 
 STEP_NS = 50_000_000

@@ -3,7 +3,6 @@ answers with an error), scripted clock, beliefs, features and skill statuses."""
 
 from __future__ import annotations
 
-import argparse
 from pathlib import Path
 
 import pytest
@@ -11,6 +10,7 @@ import pytest
 from layers import kb
 from layers.sequencer import node as snode
 from layers.transport.bus import MemoryBus, QueryTimeout
+from layers.runtime import processes
 from layers.transport.messages import (
     Belief, Clock, DecideRequest, Decision, Executed, Features, SequencerStatus, SkillGoal, SkillStatus,
 )
@@ -230,8 +230,7 @@ def test_the_fsm_controller_serves_a_scripted_dialogue_without_a_reasoner():
 
 
 def test_flags_build_the_node():
-    parser = argparse.ArgumentParser()
-    snode.add_arguments(parser)
+    parser = processes.parser("sequencer")
     n = snode.make_node(parser.parse_args(["--controller", "fsm", "--stale-after", "0.25"]))
     assert n.executive.mode == "fsm" and n.executive.config.stale_ns == 250 * MS
     n = snode.make_node(parser.parse_args(["--scenario", str(WAITER), "--safe-action", "goto_wait"]))

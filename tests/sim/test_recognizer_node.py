@@ -1,6 +1,5 @@
 """The speech and activity processes on MemoryBus, fed by a scripted truth publisher (no PyBullet)."""
 
-import argparse
 
 import numpy as np
 import pytest
@@ -8,8 +7,9 @@ import pytest
 from layers.kb import KbError
 from layers.transport.bus import MemoryBus
 from layers.transport.messages import Activity, Speech, TruthGesture, TruthRobotPose, TruthUtterance
+from layers.runtime import processes
 from sim.recognizer import ACTIVITY_LABELS, SPEECH_LABELS, Accuracy, CalibratedRecognizer, speech_recognizer
-from sim.recognizer_node import (ActivityNode, SpeechNode, add_arguments, make_activity_node, make_speech_node,
+from sim.recognizer_node import (ActivityNode, SpeechNode, make_activity_node, make_speech_node,
                                  speech_message)
 
 TICK = 50_000_000
@@ -141,8 +141,7 @@ def test_activity_every_tick_a_distribution_for_what_the_camera_saw_else_the_pri
 
 
 def test_factories_read_the_flags_and_check_the_kb_vocabulary(tmp_path):
-    parser = argparse.ArgumentParser()
-    add_arguments(parser)
+    parser = processes.parser("speech")
     args = parser.parse_args(["--seed", "3", "--n-best", "3"])
     sp, ac = make_speech_node(args), make_activity_node(args)
     assert sp.recognizer.n_best == 3 and ac.recognizer.n_best == 3

@@ -12,8 +12,9 @@ from layers.kb import KbError
 from layers.transport.bus import MemoryBus
 from layers.transport.messages import (Belief, Clock, Localization, SequencerStatus, SkillGoal, SkillStatus, Speech,
                                        TruthGesture, TruthUtterance)
-from sim.node import SimNode, add_arguments, load_scenario, make_node, parse_rate
-from sim.people import HumanBehaviour
+from layers.runtime.vocabulary import parse_rate
+from layers.runtime import processes
+from sim.node import SimNode, load_scenario, make_node
 from sim.recognizer_node import ActivityNode, SpeechNode
 from sim.scenario import check_vocabulary, layout_for
 from sim.worlds import world_for
@@ -228,14 +229,12 @@ def test_paced_run_stops_on_the_stop_event(waiter):
 
 
 def test_flags_make_the_node(waiter):
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--scenario")                               # `layers run` may define it already
-    add_arguments(parser)
+    parser = processes.parser("sim")                                # what `layers run sim` parses
     args = parser.parse_args(["--scenario", "waiter", "--rate", "max", "--seed", "3", "--minutes", "0.5"])
     node = make_node(args)
     assert node.rate is None and node.seed == 3 and node.end_ns == 30 * 10 ** 9
     assert node.config.behaviour == world_for(waiter).behaviour and node.config.recognizers is False
-    assert parse_rate("20") == 20.0
+    assert parse_rate("20") == 20.0 and parse_rate("max") is None
     with pytest.raises(argparse.ArgumentTypeError, match="rate must be > 0"):
         parse_rate("0")
     with pytest.raises(argparse.ArgumentTypeError, match="'fast' is not a number or 'max'"):

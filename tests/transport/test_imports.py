@@ -7,7 +7,7 @@ from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
 TRANSPORT_ONLY = {"zenoh", "mcap"}
-BASE = ("layers.suggest",)
+BASE = ("layers.suggest", "layers.clock")
 """Modules of the package's ground floor, which import nothing of ours: every layer may use them."""
 
 

@@ -10,9 +10,10 @@ from mcap.reader import make_reader
 
 from layers.transport import messages as m
 from layers.transport.bus import MemoryBus
-from layers.transport.recorder import Recorder, record
+from layers.transport.recording import Recorder, record
 from layers.transport.registry import STREAMS as ALL_STREAMS
-from layers.transport.replay import RecordingError, ReplayBus, read_recording, recording_info, run_metadata
+from layers.transport.recording import RecordingError, read_recording, recording_info, run_metadata
+from layers.transport.replay_bus import ReplayBus
 
 STREAMS = [s for s in ALL_STREAMS if s.reply is None]  # pub/sub streams, not the queryable
 

@@ -328,7 +328,7 @@ def test_cli_flags_open_a_bus(endpoint):
 def test_recorder_over_zenoh_writes_every_stream(buses, samples, example_key, tmp_path):
     from mcap.reader import make_reader
 
-    from layers.transport.recorder import Recorder
+    from layers.transport.recording import Recorder
 
     a, b = buses
     path = tmp_path / "z.mcap"

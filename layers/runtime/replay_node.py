@@ -22,28 +22,17 @@ import time
 from pathlib import Path
 from typing import Sequence
 
+from layers.clock import TICK_NS
+from layers.runtime.vocabulary import parse_rate
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus
 from layers.transport.messages import Clock, Control, ControlState
-from layers.transport.replay import read_recording
+from layers.transport.recording import read_recording
 
 log = logging.getLogger(__name__)
 
-CLOCK_PERIOD_NS = 50_000_000
-"""Period of the clock made up for recordings without one (20 Hz of simulated time)."""
-
-
-def parse_rate(text: str) -> float | None:
-    """``max`` -> None (as fast as possible); else a positive number."""
-    if text == "max":
-        return None
-    try:
-        rate = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"'{text}' is neither a number nor 'max'") from None
-    if not rate > 0:
-        raise argparse.ArgumentTypeError(f"{text}: expected a rate > 0 or 'max'")
-    return rate
+CLOCK_PERIOD_NS = TICK_NS
+"""Period of the clock made up for recordings without one (the simulator's tick)."""
 
 
 def parse_remap(text: str) -> tuple[str, str]:
@@ -172,7 +161,7 @@ class ReplayNode:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from layers.runtime.recorder import add_selection_arguments
+    from layers.runtime.recorder_node import add_selection_arguments
 
     parser.add_argument("file", metavar="FILE.mcap", help="a recording of layers' recorder")
     parser.add_argument("--rate", type=parse_rate, default=1.0, metavar="R|max",

@@ -2,13 +2,13 @@
 
 Zenoh's threads only append ``(key, payload)`` to a queue (bounded by ``queue_max``; a payload
 arriving at a full queue is dropped and counted); the node's writer thread writes the queue with
-:class:`layers.transport.recorder.Recorder`, so a slow disk never stalls the bus. Drops (full
+:class:`layers.transport.recording.Recorder`, so a slow disk never stalls the bus. Drops (full
 queue, payloads that do not decode, unknown keys) are counted per reason, in :attr:`drops` and
 in the process's diagnostics.
 
 Crash safety: the chunk in progress is flushed to the file every ``flush_interval_s`` of wall
 time, so a recorder killed with SIGKILL leaves a file from which
-:func:`layers.transport.replay.read_recording` recovers everything but the last interval.
+:func:`layers.transport.recording.read_recording` recovers everything but the last interval.
 
 Splitting: a new file is started when the current one reaches ``split_size_mb`` megabytes,
 when ``split_duration_s`` seconds of simulated time (the clock; wall time if no clock is
@@ -36,7 +36,7 @@ from layers.transport import codec, keyexpr
 from layers.transport.bus import Bus
 from layers.transport.messages import Clock, Control, ControlState
 from layers.transport.node import Node
-from layers.transport.recorder import Recorder
+from layers.transport.recording import Recorder
 
 log = logging.getLogger(__name__)
 

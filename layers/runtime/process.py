@@ -16,9 +16,8 @@ touches Zenoh: the same node runs on ZenohBus, MemoryBus and ReplayBus.
 4. close the session on every exit path. After a signal the node has :data:`GRACE_S` to
    return; then the session is closed regardless, so the process exits within a second.
 
-Zenoh 1.10's Python API can only send its own log to stdout (``zenoh.init_log_from_env_or``),
-not to Python's ``logging``; :func:`configure_zenoh_log` does that at level ``info`` with
-``-v`` (``RUST_LOG`` overrides), and otherwise leaves Zenoh silent unless ``RUST_LOG`` is set.
+Zenoh's own log goes to stdout at level ``info`` with ``-v``
+(:func:`layers.transport.zenoh_bus.configure_log`); this module does not import Zenoh itself.
 """
 
 from __future__ import annotations
@@ -30,8 +29,6 @@ import signal
 import sys
 import threading
 import time
-
-import zenoh
 
 from layers.transport import zenoh_bus
 from layers.transport.bus import Bus, publish_diagnostics
@@ -45,8 +42,6 @@ DIAGNOSTICS_PERIOD_S = 1.0
 GRACE_S = 0.6
 """Wall seconds a node has to return after ``stop`` is set before its session is closed."""
 
-_zenoh_log_configured = False
-
 PARENT_ENV = "LAYERS_PARENT_PID"
 """Set by ``layers launch`` in its children: the pid whose death must stop them."""
 _PR_SET_PDEATHSIG = 1
@@ -54,18 +49,6 @@ _PR_SET_PDEATHSIG = 1
 
 class NodeFailed(RuntimeError):
     """The node's ``run`` raised; the message names the process and the error."""
-
-
-def configure_zenoh_log(verbose: bool) -> None:
-    """Send Zenoh's log to stdout: level ``info`` with ``verbose``, else only if ``RUST_LOG`` is set."""
-    global _zenoh_log_configured
-    if _zenoh_log_configured:
-        return
-    _zenoh_log_configured = True
-    if verbose:
-        zenoh.init_log_from_env_or("info")
-    elif os.environ.get("RUST_LOG"):
-        zenoh.try_init_log_from_env()
 
 
 EXIT_DEADLINE_S = 3.0
@@ -156,7 +139,7 @@ def serve(node: Node, bus: Bus, stop: threading.Event, process: str | None = Non
 def _publish_diagnostics(bus: Bus) -> None:
     try:
         publish_diagnostics(bus, time.time_ns())
-    except (zenoh.ZError, RuntimeError) as e:
+    except (zenoh_bus.ZError, RuntimeError) as e:
         log.debug("diagnostics not published: %s", e)
 
 
@@ -210,7 +193,7 @@ def run_process(node: Node, args, process: str | None = None, stop: threading.Ev
     """
     process = process or node.name
     die_with_parent()
-    configure_zenoh_log(bool(getattr(args, "verbose", False)))
+    zenoh_bus.configure_log(bool(getattr(args, "verbose", False)))
     stop = stop or threading.Event()
     with Signals(stop, restore_signals):
         bus = zenoh_bus.open_bus(args, process, ordered=getattr(node, "ordered_delivery", True))
