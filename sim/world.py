@@ -12,8 +12,10 @@ infinite ground plane, and the arm's upper links have no contacts: the same bodi
   and range-bearing fixes of the layout's landmarks;
 - the wrist wrench (:mod:`sim.forcetorque`) of the cup held by the gripper;
 - the person's events (:mod:`sim.people`), with the recognisers' n-best lists
-  (:mod:`sim.recognizer`) for each utterance and, every ``activity_period_s`` while the camera
-  is on (during MonitorHumanActivity, or always with ``camera_always_on``), for the gesture;
+  (:mod:`sim.recognizer`) for each utterance and, for the gesture, every ``activity_period_s``
+  while the camera looks at the person (during MonitorHumanActivity, or always with
+  ``camera_always_on``) and every ``glance_period_s`` otherwise (the person tracker of a
+  service robot keeps an eye on the person's place while the robot waits, drives or talks);
   their conditions are the true robot-person distance and the ambient levels (:mod:`sim.ambient`);
   with ``config.recognizers=False`` the lists are left to the recogniser processes
   (:mod:`sim.recognizer_node`) and ``gesture_seen`` says when the camera looked;
@@ -93,8 +95,9 @@ class WorldConfig:
     solver_iterations: int = 10
     cup_mass_kg: float = 0.25
     floor_friction: tuple[float, float] = (0.7, 1.0)   # drawn per reset
-    activity_period_s: float = 0.5
-    camera_always_on: bool = False    # else only while MonitorHumanActivity runs
+    activity_period_s: float = 0.5    # the camera looks this often while MonitorHumanActivity runs ...
+    glance_period_s: float | None = 1.0   # ... and this often otherwise (None: only while monitoring)
+    camera_always_on: bool = False    # look every activity_period_s, monitoring or not
     odometry: OdometryNoise = OdometryNoise()
     landmarks: LandmarkSensor = LandmarkSensor()
     behaviour: HumanBehaviour = HumanBehaviour()
@@ -338,7 +341,8 @@ class World:
         speech = tuple(self.speech.recognize(e.value, speech_features(dist, self.ambient.noise), self.rng)
                        for e in events if e.kind == "utterance") if recognize else ()
         activity: tuple[dict[str, float], ...] = ()
-        looked = self.camera_on and self.now_s - self.state.last_activity_s >= self.config.activity_period_s - 1e-9
+        period = self.config.activity_period_s if self.camera_on else self.config.glance_period_s
+        looked = period is not None and self.now_s - self.state.last_activity_s >= period - 1e-9
         if looked:
             self.state.last_activity_s = self.now_s
             if recognize:

@@ -45,7 +45,18 @@ def controller(runs: Sequence[Mapping]) -> dict:
     out["table"] = {row: {col: float(np.mean([r["table"][row][col] * PER_MIN / r["minutes"] for r in runs]))
                           if runs else 0.0 for col in COLUMNS} for row in ROWS}
     out["minutes"] = float(np.mean([r["minutes"] for r in runs])) if runs else 0.0
+    beliefs = [r["belief"] for r in runs if "belief" in r]
+    if beliefs:
+        out["belief"] = {k: _mean([b[k] for b in beliefs]) for k in BELIEF_FIELDS}
     return out
+
+
+BELIEF_FIELDS = ("log_loss", "top1", "consistent", "other_table", "absent_detected")
+
+
+def _mean(values) -> float | None:
+    v = [x for x in values if x is not None and np.isfinite(x)]
+    return float(np.mean(v)) if v else None
 
 
 def experiment(results: Iterable[tuple[str, Mapping]]) -> dict:

@@ -161,9 +161,18 @@ class _Job:
     record: Path | None = None
 
 
+def _feature_filters(scenario: str):
+    from layers import kb
+    from layers.filter import features
+
+    return features.build(kb.load(kb.find(scenario)))
+
+
 def _run_job(job: _Job, updates=None) -> dict:
-    """One run (in a worker process or here): its summary, wall time and problems."""
+    """One run (in a worker process or here): its summary, its belief's score, wall time and problems."""
+    from layers.experiment.belief import score_beliefs
     from layers.experiment.score import score
+    from layers.experiment.trace import BELIEF_KEYS
 
     t0 = time.perf_counter()
     if job.bus == "memory":
@@ -173,19 +182,20 @@ def _run_job(job: _Job, updates=None) -> dict:
             if updates is not None:
                 updates.put((job.index, trace.end_ns / 1e9))
 
-        result = run(job.spec, progress=progress, record=job.record)
+        result = run(job.spec, keys=BELIEF_KEYS, progress=progress, record=job.record)
         trace, rejected = result.trace, result.rejected
     else:
         trace, rejected = _run_distributed(job.spec, job.record)
     s = score(trace)
+    belief = score_beliefs(trace, _feature_filters(job.spec.scenario)).summary()
     return {"index": job.index, "controller": job.spec.controller, "seed": job.spec.seed, "world": job.spec.world,
-            "summary": s.summary(), "wall_s": time.perf_counter() - t0, "rejected": rejected}
+            "summary": {**s.summary(), "belief": belief}, "wall_s": time.perf_counter() - t0, "rejected": rejected}
 
 
 def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
     """``layers launch`` of ``spec`` recorded to a temporary file (or ``keep``), read back as a trace."""
     from layers.experiment import trace as trace_mod
-    from layers.experiment.trace import SCORING_KEYS
+    from layers.experiment.trace import BELIEF_KEYS
     from layers.runtime import launch
     from layers.transport.recording import read_recording
 
@@ -202,7 +212,7 @@ def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
         if failed or summary["events"]:
             raise RuntimeError(f"distributed run {spec} failed: exits {failed}, events {summary['events']}")
         _, rows = read_recording(record)
-        trace = trace_mod.from_rows(rows, keys=SCORING_KEYS, run=run)
+        trace = trace_mod.from_rows(rows, keys=BELIEF_KEYS, run=run)
         rejected = {n: p["rejected_reasons"] for n, p in summary["processes"].items() if p["rejected_reasons"]}
     return trace, rejected
 

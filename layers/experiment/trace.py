@@ -41,6 +41,9 @@ KEYS: dict[str, tuple[str, type[Message]]] = {
 
 SCORING_KEYS = ("sim/truth/intent", "sim/truth/cup", "sequencer/executed", "clock")
 """The keys the decision score needs (a fast experiment taps only these)."""
+BELIEF_KEYS = SCORING_KEYS + ("sim/truth/robot_pose", "sim/truth/gesture", "sim/truth/utterance", "filter/belief",
+                              "filter/features")
+"""... and those the belief's score needs too (:mod:`layers.experiment.belief`)."""
 
 
 @dataclass

@@ -32,13 +32,16 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
+from layers.filter import joint
 from layers.filter.fusion import Fusion
-from layers.filter.hmm import Hmm
+from layers.filter.hmm import Hmm, HmmError
+from layers.filter.joint import FeatureTables, JointHmm
 from layers.filter.holding import HoldingError, HoldingModel
 from layers.filter.region import RegionMap
 from layers.kb.errors import KbError
 from layers.suggest import suggest
 from layers.kb.scenario import Scenario
+from layers.kb.space import excluded_grid
 
 log = logging.getLogger(__name__)
 
@@ -109,7 +112,12 @@ class SourceSpec:
 
 @dataclass(frozen=True, eq=False)
 class FeatureFilters:
-    """Everything the filter node needs from the kb, in ``features`` (kb) order."""
+    """Everything the filter node needs from the kb, in ``features`` (kb) order.
+
+    The belief fuses *factors* (eq. 2): the location, the holding feature, and each HMM group
+    (:class:`~layers.filter.joint.JointHmm`: one HMM feature, or several filtered jointly), whose
+    categories are its joint states; ``fusion`` is over ``factors`` and ``initial`` per factor.
+    """
 
     scenario: str
     features: tuple[str, ...]
@@ -121,6 +129,27 @@ class FeatureFilters:
     initial: tuple[np.ndarray, ...]
     sources: tuple[SourceSpec, ...]
     actions: tuple[str, ...]
+    groups: tuple[JointHmm, ...] = ()
+    factors: tuple[str, ...] = ()
+
+    def factor(self, name: str) -> int:
+        """Position of factor ``name`` (a feature, or a group's name) in ``factors``."""
+        return self.factors.index(name)
+
+    def onehot(self, cats: Mapping[str, str]) -> list[np.ndarray]:
+        """The factors' distributions that put all mass on ``cats`` (one category per feature)."""
+        out = []
+        for name, categories in zip(self.fusion.features, self.fusion.categories):
+            want = "|".join(cats[f] for f in name.split("+"))
+            out.append(np.array([1.0 if c == want else 0.0 for c in categories]))
+        return out
+
+    def group_for(self, stream: str) -> JointHmm:
+        """The HMM group a recogniser stream measures."""
+        for g in self.groups:
+            if stream in g.channels:
+                return g
+        raise KeyError(f"no HMM group is measured by stream '{stream}'")
 
     def index(self, feature: str) -> int:
         """Position of ``feature`` in ``features``, with a suggestion."""
@@ -252,6 +281,54 @@ def _sources(sc: Scenario, location: LocationFeature, hmms: tuple[HmmFeature, ..
     return tuple(out)
 
 
+def _allowed(sc: Scenario, features: tuple[str, ...]):
+    """Whether a combination of ``features``' categories is in some covered combination of all."""
+    out = excluded_grid(sc.features, sc.excluded)
+    axes = [sc.feature_index(f) for f in features]
+    other = tuple(i for i in range(out.ndim) if i not in axes)
+    covered = (~out).any(axis=other) if other else ~out
+    covered = np.moveaxis(covered, np.argsort(np.argsort(axes)), range(len(axes))) if len(axes) > 1 else covered
+
+    def allowed(cats: dict[str, str]) -> bool:
+        idx = tuple(sc.feature(f).index(cats[f]) for f in features)
+        return bool(covered[idx])
+
+    return allowed
+
+
+def _groups(sc: Scenario, hmms: tuple[HmmFeature, ...], background: Mapping[str, str]) -> tuple[JointHmm, ...]:
+    """One joint HMM per HMM that is given no other feature, with the HMMs given it."""
+    spec = {h.hmm.name: sc.hmms[h.hmm.name] for h in hmms}
+    out = []
+    for h in hmms:
+        k = spec[h.hmm.name]
+        if k.given is not None:
+            continue
+        members = [h] + [g for g in hmms if spec[g.hmm.name].given == h.feature]
+        tables = []
+        for m in members:
+            km = spec[m.hmm.name]
+            tables.append(FeatureTables(
+                m.feature, km.states, km.utterances, np.asarray(km.T), dict(km.T_given), np.asarray(km.initial),
+                m.stream, m.source, km.observations, np.asarray(km.O), dict(km.answers), background.get(m.source)))
+        acts = {s.acts for s in (spec[m.hmm.name] for m in members) if s.acts is not None}
+        if len(acts) > 1:
+            raise k.where.error(f"the HMMs filtered jointly with '{h.feature}' read their acts off different skills "
+                                f"{sorted(acts)}", "acts")
+        act_of = {a: spec[h.hmm.name].utterances[k.utterance(a)] for a in sc.action_names}
+        for m in members[1:]:   # an action the first HMM does not know may be an act of another
+            km = spec[m.hmm.name]
+            act_of.update({a: km.utterances[km.utterance(a)] for a in sc.action_names
+                           if act_of[a] == k.utterances[0] and km.utterance(a) != 0})
+        name = "+".join(m.feature for m in members)
+        try:
+            out.append(joint.build(name, tables, _allowed(sc, tuple(m.feature for m in members)), h.step_ns,
+                                   int(round(k.answer_s * 1e9)), act_of, next(iter(acts), None)))
+        except HmmError as e:
+            raise k.where.error(str(e)) from None
+    return tuple(out)
+
+
 def build(sc: Scenario, vocabulary: Mapping[str, Sequence[str]] | None = None,
           streams: Mapping[str, str] = STREAMS, holding_categories: tuple[str, str] = ("cup", "none"),
           background: Mapping[str, str] = MappingProxyType({"speech": "silence"})) -> FeatureFilters:
@@ -261,7 +338,7 @@ def build(sc: Scenario, vocabulary: Mapping[str, Sequence[str]] | None = None,
     against the kb; ``streams`` maps each recogniser stream to the kb source it delivers;
     ``holding_categories`` names the (held, empty) categories of the holding feature;
     ``background`` names, per kb source, its "nothing happened" category (for the classic
-    POMDP's observation of an action, see :mod:`layers.filter.modes`).
+    POMDP's observation of an action, see :mod:`layers.filter.modes`, and the no-answer label).
     """
     vocabulary = vocabulary or {}
     for stream in vocabulary:
@@ -279,16 +356,22 @@ def build(sc: Scenario, vocabulary: Mapping[str, Sequence[str]] | None = None,
             raise FeatureError(sc.files.get("hmm", sc.root), ("hmm",),
                                f"no [hmm.NAME] table has source '{streams[stream]}' (for the {stream} stream)")
     holding = _holding(sc, used, holding_categories)
-    fusion = Fusion(sc.feature_names, tuple(f.categories for f in sc.features), sc.state_names,
-                    tuple(sc.membership(f).astype(bool) for f in sc.feature_names))
-    initial = []
-    for f in sc.feature_names:
-        h = next((h for h in hmms if h.feature == f), None)
-        p = np.array(h.hmm.initial) if h is not None else initial_marginal(sc, f)
+    groups = _groups(sc, hmms, background)
+    factors = (location.feature, holding.feature) + tuple(g.name for g in groups)
+    masks = [sc.membership(location.feature).astype(bool), sc.membership(holding.feature).astype(bool)]
+    for g in groups:
+        mask = np.ones((len(sc.states), g.n), dtype=bool)
+        for i, f in enumerate(g.features):
+            mask &= sc.membership(f).astype(bool)[:, g.states[:, i]]
+        masks.append(mask)
+    fusion = Fusion(factors, (sc.feature(location.feature).categories, sc.feature(holding.feature).categories)
+                    + tuple(g.names for g in groups), sc.state_names, tuple(masks))
+    initial = [initial_marginal(sc, location.feature), initial_marginal(sc, holding.feature)]
+    initial += [np.array(g.initial) for g in groups]
+    for p in initial:
         p.setflags(write=False)
-        initial.append(p)
     return FeatureFilters(
         scenario=sc.name, features=sc.feature_names, categories=tuple(f.categories for f in sc.features),
         fusion=fusion, location=location, hmms=hmms, holding=holding, initial=tuple(initial),
-        sources=_sources(sc, location, hmms, background), actions=sc.action_names,
+        sources=_sources(sc, location, hmms, background), actions=sc.action_names, groups=groups, factors=factors,
     )

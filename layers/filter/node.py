@@ -37,11 +37,12 @@ import numpy as np
 from layers import kb
 from layers.controllers import DEFAULT, controller
 from layers.filter import features as features_mod
-from layers.filter.modes import MODES, Mode, Rejected, TimeConfig, make
-from layers.filter.schedule import Schedule, Tick
+from layers.filter.modes import MODES, Mode, make
+from layers.filter.tracker import Rejected, TimeConfig
+from layers.filter.schedule import SPORADIC, Schedule, Tick
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (
-    Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, Speech,
+    Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, SkillGoal, SkillStatus, Speech,
 )
 from layers.transport.node import Node
 
@@ -58,7 +59,9 @@ class FilterNode(Node):
         self.bus: Bus | None = None
         self.stale: tuple[str, ...] = ()
         self.ticks = 0
-        self.schedule = Schedule()
+        self.acts = mode.tracker.acts_from()     # (skill, parameter) whose goals say the robot's acts
+        self.schedule = Schedule(sporadic=SPORADIC + tuple(k for skill, _ in self.acts for k in _act_keys(skill)))
+        self._said: dict[str, str] = {}          # goal id -> the act it says, until it ends
         self._handles: list[Handle] = []
 
     # -- wiring -------------------------------------------------------------------------------
@@ -72,6 +75,10 @@ class FilterNode(Node):
             ("sequencer/executed", Executed, self._on_executed),
             ("clock", Clock, self._on_clock),
         )
+        for skill, param in self.acts:
+            goal, status = _act_keys(skill)
+            subs += ((goal, SkillGoal, lambda m, k=goal, p=param: self._input(k, m.stamp_ns, lambda: self._on_goal(m, p))),
+                     (status, SkillStatus, lambda m, k=status: self._input(k, m.stamp_ns, lambda: self._on_skill(m))))
         for key, kind, callback in subs:
             self._handles.append(bus.subscribe(key, kind, callback))
         log.info("filter (%s) started on namespace '%s'", self.mode.name, bus.namespace)
@@ -125,6 +132,23 @@ class FilterNode(Node):
         self._input("control/force_torque", m.stamp_ns,
                     lambda: self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm)))
 
+    def _on_goal(self, m: SkillGoal, param: str) -> None:
+        """A goal of an act skill: remember what it will say (it is said when it succeeds)."""
+        if m.cancel:
+            self._said.pop(m.goal_id, None)
+            return
+        act = m.params.get(param)
+        if not isinstance(act, str):
+            raise Rejected("act without its parameter", f"goal {m.goal_id} of {m.skill} has no string '{param}'")
+        self._said[m.goal_id] = act
+
+    def _on_skill(self, m: SkillStatus) -> None:
+        """The act skill's status: the robot has said it when the goal succeeds."""
+        if m.state in ("succeeded", "failed", "aborted"):
+            act = self._said.pop(m.goal_id, None)
+            if act is not None and m.state == "succeeded":
+                self.mode.on_act(m.stamp_ns, act)
+
     def _on_executed(self, m: Executed) -> None:
         self._input("sequencer/executed", m.stamp_ns,
                     lambda: self.mode.on_executed(m.action, m.outcome, m.start_ns, m.end_ns))
@@ -161,6 +185,10 @@ def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = 
     ff = features_mod.build(sc)
     model = kb.compile_model(sc)[0] if mode in ("pomdp", "mdp") else None
     return FilterNode(make(mode, ff, model, config))
+
+
+def _act_keys(skill: str) -> tuple[str, str]:
+    return f"control/skill/{skill}/goal", f"control/skill/{skill}/status"
 
 
 GRAVITY_FRAME = "wrist_gravity"

@@ -14,11 +14,12 @@ the *stamps* of the inputs only:
   ``T >= stamp``; a tick ``T`` waits until every periodic stream it *expects* has delivered a
   message stamped ``>= T`` (each stream's messages arrive in order), so none of them can miss
   its tick;
-- **sporadic** inputs (executed actions) cannot be waited for: they are applied at the first
-  tick ``T > stamp``, a tick later, by which time they have arrived (the simulator does not
-  start tick ``T + 1`` before the filter's belief of ``T``);
+- **sporadic** inputs (executed actions; the goals and statuses of the skill whose goals say the
+  robot's utterances) cannot be waited for: they are applied at the first tick ``T > stamp``, a
+  tick later, by which time they have arrived (the simulator does not start tick ``T + 1``
+  before the filter's belief of ``T``);
 - the inputs due at a tick are applied in the order ``(stamp, stream rank, arrival)``, where the
-  rank is the order of :data:`RANK`, then the tick is made.
+  rank is the order of the periodic then the sporadic keys, then the tick is made.
 
 Every periodic stream is expected from the start. A newer clock arriving while tick ``T`` still
 waits forces ``T`` (with what has arrived) and stops expecting the streams that did not deliver
@@ -38,7 +39,7 @@ log = logging.getLogger(__name__)
 
 PERIODIC = ("control/localization", "control/force_torque", "control/speech", "control/activity")
 SPORADIC = ("sequencer/executed",)
-RANK = {key: i for i, key in enumerate(PERIODIC + SPORADIC)}
+"""Sporadic inputs every filter has; the node adds the keys of its act skill."""
 
 
 @dataclass(frozen=True)
@@ -56,6 +57,7 @@ class Schedule:
     """Buffers inputs and clock ticks; see the module docstring."""
 
     periodic: tuple[str, ...] = PERIODIC
+    sporadic: tuple[str, ...] = SPORADIC
     expected: set[str] = field(default_factory=set)
     latest: dict[str, int] = field(default_factory=dict)
     pending: list[int] = field(default_factory=list)
@@ -65,12 +67,13 @@ class Schedule:
 
     def __post_init__(self) -> None:
         self.expected = set(self.periodic) if not self.expected else self.expected
+        self.rank = {key: i for i, key in enumerate(self.periodic + self.sporadic)}
 
     def add(self, key: str, stamp_ns: int, payload: Any) -> list[Tick]:
         """An input on ``key`` stamped ``stamp_ns``; the ticks it made ready."""
-        if key not in RANK:
-            raise ValueError(f"schedule: '{key}' is not a filter input (expected one of {list(RANK)})")
-        self._buffer.append((stamp_ns, RANK[key], self._seq, key, payload))
+        if key not in self.rank:
+            raise ValueError(f"schedule: '{key}' is not a filter input (expected one of {list(self.rank)})")
+        self._buffer.append((stamp_ns, self.rank[key], self._seq, key, payload))
         self._seq += 1
         if key in self.periodic:
             self.latest[key] = max(self.latest.get(key, stamp_ns), stamp_ns)

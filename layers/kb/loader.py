@@ -417,12 +417,37 @@ def _holding(table: dict, w: Where, features: tuple[Feature, ...]) -> Holding:
     return Holding(f.name, table["held"], table["empty"], MappingProxyType(params), w)
 
 
+def _hmm_rows(tw: Where, rows: dict, f, S, params, base: np.ndarray) -> np.ndarray:
+    """``base`` with the rows ``{s: {s' = p}}`` of ``rows`` put in (a state not given keeps its row)."""
+    T = base.copy()
+    for st, row in rows.items():
+        if st not in S:
+            raise tw.error(f"'{st}' is not a category of feature '{f.name}'{suggest(st, S)}", st)
+        T[S.index(st)] = _distribution(Where(tw.path, (*tw.key, st)), row, S, f"categories of '{f.name}'", params)
+    return T
+
+
+def _hmm_observation(ow: Where, obs: dict, f, src, S, params) -> np.ndarray:
+    """O[s, m] from ``{s: {m = p}}``: a row for every category of the feature."""
+    O = np.zeros((len(S), len(src.categories)))
+    for st in S:
+        if st not in obs:
+            raise ow.error(f"no observation row for '{st}' (every category of '{f.name}' needs one)")
+    for st, row in obs.items():
+        if st not in S:
+            raise ow.error(f"'{st}' is not a category of feature '{f.name}'{suggest(st, S)}", st)
+        O[S.index(st)] = _distribution(Where(ow.path, (*ow.key, st)), row, src.categories,
+                                       f"categories of source '{src.name}'", params)
+    return O
+
+
 def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str, Hmm]:
     out = {}
     for name, spec in table.items():
         hw = Where(w.path, ("hmm", name))
         spec = _table(hw, spec, "an HMM")
-        _keys(hw, spec, ("feature", "source", "utterances", "actions", "transition", "observation", "initial", "step_s", "description"))
+        _keys(hw, spec, ("feature", "source", "utterances", "actions", "acts", "transition", "observation",
+                         "answer", "answer_s", "given", "initial", "step_s", "description"))
         fname, sname = spec.get("feature"), spec.get("source")
         f = next((g for g in features if g.name == fname), None)
         if f is None:
@@ -441,10 +466,27 @@ def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str
                 raise hw.error(f"'{a}' is not an action{suggest(a, [x.name for x in actions])}", "actions", a)
             if u not in utts:
                 raise hw.error(f"'{u}' is not an utterance{suggest(str(u), utts)}", "actions", a)
+        acts = None
+        if "acts" in spec:
+            aw = Where(hw.path, (*hw.key, "acts"))
+            at = _table(aw, spec["acts"], "skill and param")
+            _keys(aw, at, ("skill", "param"))
+            if not all(isinstance(at.get(k), str) and at.get(k) for k in ("skill", "param")):
+                raise aw.error("expected acts = { skill = \"SkillName\", param = \"parameter\" }: the skill whose "
+                               "goals say the robot's utterances, and the goal parameter that names them")
+            acts = (at["skill"], at["param"])
+        given = spec.get("given")
+        given_f = None
+        if given is not None:
+            given_f = next((g for g in features if g.name == given), None)
+            if given_f is None or given == fname:
+                raise hw.error(f"'{given}' is not another feature{suggest(str(given), [g.name for g in features])}",
+                               "given")
         S = f.categories
         trans = _table(Where(hw.path, (*hw.key, "transition")), spec.get("transition", {}), "utterance = rows")
         T = np.zeros((len(utts), len(S), len(S)))
         pending = {}
+        when: dict[str, dict[int, tuple[Where, dict]]] = {}   # given category -> utterance -> rows
         for u in trans:
             if u not in utts:
                 raise hw.error(f"'{u}' is not an utterance{suggest(u, utts)}", "transition", u)
@@ -456,27 +498,43 @@ def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str
                 pending[k] = utts.index(rows)
                 continue
             tw = Where(hw.path, (*hw.key, "transition", u))
-            rows = _table(tw, rows, "state = {state' = p}")
-            T[k] = np.eye(len(S))  # rows not given: the state persists
-            for s, row in rows.items():
-                if s not in S:
-                    raise tw.error(f"'{s}' is not a category of feature '{f.name}'{suggest(s, S)}", s)
-                T[k, S.index(s)] = _distribution(Where(tw.path, (*tw.key, s)), row, S, f"categories of '{f.name}'", params)
+            rows = dict(_table(tw, rows, "state = {state' = p}"))
+            cond = rows.pop("when", None)
+            T[k] = _hmm_rows(tw, rows, f, S, params, np.eye(len(S)))   # rows not given: the state persists
+            if cond is not None:
+                ww = Where(tw.path, (*tw.key, "when"))
+                if given_f is None:
+                    raise ww.error("rows 'when' a category of another feature need given = \"FEATURE\"")
+                for c, crow in _table(ww, cond, f"{given_f.name} category = rows").items():
+                    if c not in given_f.categories:
+                        raise ww.error(f"'{c}' is not a category of feature '{given_f.name}'"
+                                       f"{suggest(c, given_f.categories)}", c)
+                    when.setdefault(c, {})[k] = (Where(ww.path, (*ww.key, c)), _table(Where(ww.path, (*ww.key, c)),
+                                                                                        crow, "state = {state' = p}"))
         for k, src_k in pending.items():
             if src_k in pending:
                 raise hw.error(f"'{utts[k]}' refers to '{utts[src_k]}', which refers on again", "transition", utts[k])
             T[k] = T[src_k]
-        ow = Where(hw.path, (*hw.key, "observation"))
-        obs = _table(ow, spec.get("observation", {}), "state = {observation = p}")
-        O = np.zeros((len(S), len(src.categories)))
-        for s in S:
-            if s not in obs:
-                raise ow.error(f"no observation row for '{s}' (every category of '{f.name}' needs one)")
-        for s, row in obs.items():
-            if s not in S:
-                raise ow.error(f"'{s}' is not a category of feature '{f.name}'{suggest(s, S)}", s)
-            O[S.index(s)] = _distribution(Where(ow.path, (*ow.key, s)), row, src.categories,
-                                          f"categories of source '{src.name}'", params)
+        T_given = {}
+        for c, by_u in when.items():
+            Tc = T.copy()
+            for k, (cw, crow) in by_u.items():
+                Tc[k] = _hmm_rows(cw, crow, f, S, params, T[k])
+            Tc.setflags(write=False)
+            T_given[c] = Tc
+        O = _hmm_observation(Where(hw.path, (*hw.key, "observation")), _table(
+            Where(hw.path, (*hw.key, "observation")), spec.get("observation", {}), "state = {observation = p}"),
+            f, src, S, params)
+        answers = {}
+        anw = Where(hw.path, (*hw.key, "answer"))
+        for u, obs in _table(anw, spec.get("answer", {}), "utterance = {state = {observation = p}}").items():
+            if u not in utts:
+                raise anw.error(f"'{u}' is not an utterance{suggest(u, utts)}", u)
+            uw = Where(anw.path, (*anw.key, u))
+            answers[u] = _hmm_observation(uw, _table(uw, obs, "state = {observation = p}"), f, src, S, params)
+            answers[u].setflags(write=False)
+        answer_s = _number(Where(hw.path, (*hw.key, "answer_s")), spec.get("answer_s", 3.0),
+                           "seconds an answer may take", 0.0)
         init = spec.get("initial", "uniform")
         iw = Where(hw.path, (*hw.key, "initial"))
         b0 = np.full(len(S), 1.0 / len(S)) if init == "uniform" else _distribution(iw, init, S, f"categories of '{f.name}'", params)
@@ -484,5 +542,17 @@ def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str
         for arr in (T, O, b0):
             arr.setflags(write=False)
         out[name] = Hmm(name, f.name, src.name, S, utts, src.categories, T, O, b0,
-                        MappingProxyType(dict(amap)), step, hw)
+                        MappingProxyType(dict(amap)), step, hw, acts, MappingProxyType(answers), answer_s, given,
+                        MappingProxyType(T_given))
+    for name, h in out.items():
+        if h.given is not None:
+            other = [g for g in out.values() if g.feature == h.given]
+            if not other:
+                raise h.where.error(f"given = '{h.given}', but no HMM filters feature '{h.given}'", "given")
+            if other[0].given is not None:
+                raise h.where.error(f"given = '{h.given}', whose HMM is itself given another feature: only one "
+                                    "level is supported", "given")
+            if other[0].step_s != h.step_s:
+                raise h.where.error(f"step_s {h.step_s:g} differs from that of the HMM of '{h.given}' "
+                                    f"({other[0].step_s:g}); filtered jointly, they step together", "step_s")
     return out

@@ -127,6 +127,13 @@ class Hmm:
     ``utterances`` (U) the robot's utterances or actions; ``utterance_of`` maps each POMDP
     action to its utterance (actions not listed map to ``utterances[0]``, the idle one).
     ``step_s`` is the time one transition step stands for.
+
+    Beyond eq. 5, as documented in hmm.toml: ``acts`` = (skill, parameter) when the robot's
+    utterances are read off that skill's goals (said when the goal succeeds) rather than off
+    the executed actions; ``answers[u]`` is O[s, m] of what is heard within ``answer_s`` seconds
+    after the robot said ``u`` (the answer to a question), its ``silence`` column also the
+    likelihood of hearing nothing in that time; ``given`` names a feature this one depends on
+    (the two are filtered jointly), and ``T_given[c]`` is T when that feature is ``c`` next.
     """
 
     name: str
@@ -141,6 +148,11 @@ class Hmm:
     utterance_of: Mapping[str, str]
     step_s: float
     where: Where
+    acts: tuple[str, str] | None = None
+    answers: Mapping[str, np.ndarray] = field(default_factory=lambda: MappingProxyType({}))
+    answer_s: float = 3.0
+    given: str | None = None
+    T_given: Mapping[str, np.ndarray] = field(default_factory=lambda: MappingProxyType({}))
 
     def utterance(self, action: str) -> int:
         """Index of the utterance a POMDP action makes."""

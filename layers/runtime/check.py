@@ -53,8 +53,9 @@ log = logging.getLogger(__name__)
 TOLERANCE = 1e-9
 
 FILTER_INPUTS = ("clock", "control/localization", "control/speech", "control/activity",
-                 "control/force_torque", "sequencer/executed")
-"""What the filter node subscribes to (layers/filter/node.py)."""
+                 "control/force_torque", "sequencer/executed", "control/skill/*/goal", "control/skill/*/status")
+"""What the filter node subscribes to (layers/filter/node.py; of the skills, the one whose goals
+say the robot's utterances)."""
 
 FILTER_OUTPUTS = {"filter/features": Features, "filter/belief": Belief}
 DECISION = "reasoner/decision"

@@ -37,8 +37,31 @@ def test_features_follow_the_kb(ff, scenario):
     assert ff.features == ("location", "holding", "dialogue", "activity")
     assert ff.categories == tuple(f.categories for f in scenario.features)
     assert ff.fusion.states == scenario.state_names
-    for i, f in enumerate(ff.features):
+    # the belief's factors: location, holding, and dialogue with activity (given it), jointly
+    assert ff.factors == ("location", "holding", "dialogue+activity")
+    for i, f in enumerate(("location", "holding")):
         np.testing.assert_array_equal(ff.fusion.membership[i], scenario.membership(f).astype(bool))
+    g = ff.groups[0]
+    assert g.features == ("dialogue", "activity") and g.act_skill == ("SpeakText", "utterance")
+    # the joint states are the pairs the coverage allows: nobody and no activity, or somebody doing something
+    assert g.names[0] == "absent|none" and len(g.names) == 1 + 3 * 4
+    d, a = scenario.membership("dialogue").astype(bool), scenario.membership("activity").astype(bool)
+    np.testing.assert_array_equal(ff.fusion.membership[2], d[:, g.states[:, 0]] & a[:, g.states[:, 1]])
+
+
+def test_the_joint_hmm_couples_pointing_to_the_wanted_table(ff):
+    """Asked where, a person wanting A points at A (0.95 * 0.7 * 0.9 of them), at B (0.95 * 0.7
+    * 0.1); wanting no cup, nobody points; nobody there does nothing (the kb's p_answer, p_point,
+    p_point_consistent, and p_leave_per_question = 0.05 leaving instead)."""
+    g = ff.groups[0]
+    row = dict(zip(g.names, g.T[g.act("ask_where"), g.names.index("cup_a|idle")]))
+    stay = 1 - 0.05
+    assert row["cup_a|point_a"] == pytest.approx(stay * 0.95 * 0.7 * 0.9)
+    assert row["cup_a|point_b"] == pytest.approx(stay * 0.95 * 0.7 * 0.1)
+    assert row["absent|none"] == pytest.approx(0.05)
+    row = dict(zip(g.names, g.T[g.act("ask_where"), g.names.index("no_cup|idle")]))
+    assert row == pytest.approx({**{n: 0.0 for n in g.names}, "no_cup|idle": stay, "absent|none": 0.05})
+    np.testing.assert_allclose(g.T.sum(axis=2), 1.0)
 
 
 def test_hmms_take_the_kb_tables_with_o_transposed(ff, scenario):

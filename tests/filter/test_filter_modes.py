@@ -12,9 +12,10 @@ from hypothesis import strategies as st
 
 from layers import kb
 from layers.filter import features, modes
-from layers.filter.fusion import Fusion
-from layers.filter.hmm import Hmm
-from layers.filter.modes import Rejected, TimeConfig, observe
+from layers.filter.fusion import Fusion, fuse
+from layers.filter import joint, tracker
+from layers.filter.modes import observe
+from layers.filter.tracker import Rejected, TimeConfig
 
 KB = Path(__file__).resolve().parents[2] / "kb" / "waiter"
 TICK = 50_000_000
@@ -76,14 +77,19 @@ def _world(ff: features.FeatureFilters, seconds: float, seed: int, speak_per_tic
     shown = np.array([rng.choice(len(a.human_acts), p=a.O[:, s]) for s in activity])
     speech = _calibrated_report(said, len(d.human_acts), rng.uniform(0.3, 0.98, n), rng)
     act = _calibrated_report(shown, len(a.human_acts), rng.uniform(0.3, 0.98, n), rng)
-    cats = dict(zip(ff.features, ff.categories))
-    truth = []
-    for s_d, s_a in zip(dialogue, activity):
-        combo = {"location": "wait", "holding": "none", "dialogue": d.states[s_d], "activity": a.states[s_a]}
-        k = next(k for k, st_ in enumerate(ff.fusion.states)
-                 if all(ff.fusion.membership[i][k, cats[f].index(combo[f])] for i, f in enumerate(ff.features)))
-        truth.append(k)
+    truth = [state_of(ff, {"location": "wait", "holding": "none", "dialogue": d.states[s_d],
+                            "activity": a.states[s_a]}) for s_d, s_a in zip(dialogue, activity)]
     return {"n": n, "speech": speech, "activity": act, "truth": np.array(truth), "rng": rng}
+
+
+def state_of(ff: features.FeatureFilters, combo: dict[str, str]) -> int:
+    """The kb state whose box holds ``combo`` (one category per feature), through the fusion's
+    factors: one-hot location and holding, and the joint HMM state of dialogue and activity."""
+    onehot = []
+    for name, cats in zip(ff.fusion.features, ff.fusion.categories):
+        want = "|".join(combo[f] for f in name.split("+"))
+        onehot.append(np.array([1.0 if c == want else 0.0 for c in cats]))
+    return int(np.argmax(fuse(ff.fusion, onehot)))
 
 
 def _run(mode: modes.Mode, ff: features.FeatureFilters, w: dict, step_ticks: int = 100) -> tuple[np.ndarray, list[int]]:
@@ -112,13 +118,14 @@ def _log_loss(beliefs: np.ndarray, truth: np.ndarray) -> np.ndarray:
 
 
 def _per_step(ff: features.FeatureFilters, heard: float) -> features.FeatureFilters:
-    """The dialogue HMM with O(m | s) per 50 ms step for a person heard with probability
+    """The speech channel with O(m | s) per 50 ms step for a person heard with probability
     ``heard`` per step: O_step = (1 - heard) [m = silence] + heard O(m | s)."""
-    h = ff.hmm_for("speech")
-    O = heard * h.hmm.O
-    O[h.hmm.human_acts.index("silence")] += 1.0 - heard
-    hmm = Hmm(h.hmm.name, h.hmm.states, h.hmm.robot_acts, h.hmm.human_acts, h.hmm.T, O, h.hmm.initial, h.hmm.idle)
-    return dataclasses.replace(ff, hmms=tuple(dataclasses.replace(x, hmm=hmm) if x is h else x for x in ff.hmms))
+    g = ff.group_for("speech")
+    ch = g.channels["speech"]
+    O = heard * ch.O
+    O[ch.label_index["silence"]] += 1.0 - heard
+    group = dataclasses.replace(g, channels={**g.channels, "speech": dataclasses.replace(ch, O=O)})
+    return dataclasses.replace(ff, groups=tuple(group if x is g else x for x in ff.groups))
 
 
 def _compare(ff, model, seeds, seconds, speak_per_tick) -> tuple[np.ndarray, ...]:
@@ -174,55 +181,139 @@ def _feed(m, t: int, speech=None, activity=("idle", 1.0), loc=WAIT, ft=0.0) -> N
 
 
 def test_ticks_predict_the_hmms_with_the_idle_act(ff):
-    """No measurement: one transition with the idle act per tick (eq. 5 without evidence)."""
-    tr = modes.FeatureTracker(ff)
-    d = ff.hmm_for("speech")
-    i = ff.index("dialogue")
+    """No measurement: one transition of the joint dialogue-activity HMM with the idle act per
+    tick (eq. 5 without evidence)."""
+    tr = tracker.FeatureTracker(ff)
+    g = ff.group_for("speech")
+    i = ff.factor(g.name)
     tr.tick(0)
-    before = tr.probs[i].copy()
+    before = tr.factors[i].copy()
     tr.tick(TICK)
-    np.testing.assert_allclose(tr.probs[i], before @ d.hmm.T[d.hmm.idle_index])
+    np.testing.assert_allclose(tr.factors[i], before @ g.T[0])
     tr.tick(4 * TICK)  # a clock that skipped two ticks: three transitions
-    np.testing.assert_allclose(tr.probs[i], before @ np.linalg.matrix_power(d.hmm.T[d.hmm.idle_index], 4))
+    np.testing.assert_allclose(tr.factors[i], before @ np.linalg.matrix_power(g.T[0], 4))
+    np.testing.assert_allclose(tr.probs[ff.index("dialogue")], g.marginal(tr.factors[i], 0))
 
 
 def test_a_measurement_is_the_ticks_transition(ff):
     """A measurement updates with eq. 5 (transition and likelihood); the next tick does not
     predict again."""
-    tr = modes.FeatureTracker(ff)
-    d = ff.hmm_for("speech").hmm
-    i = ff.index("dialogue")
+    tr = tracker.FeatureTracker(ff)
+    g = ff.group_for("speech")
+    i = ff.factor(g.name)
     tr.tick(0)
-    f0 = tr.probs[i].copy()
+    f0 = tr.factors[i].copy()
     p_m = tr.on_labels("speech", TICK, ("silence", "want"), (0.4, 0.6))
-    expected = (p_m @ d.O) * (f0 @ d.T[0])
-    np.testing.assert_allclose(tr.probs[i], expected / expected.sum())
+    expected = (p_m @ g.channels["speech"].O) * (f0 @ g.T[0])
+    np.testing.assert_allclose(tr.factors[i], expected / expected.sum())
     tr.tick(TICK)
-    np.testing.assert_allclose(tr.probs[i], expected / expected.sum())
+    np.testing.assert_allclose(tr.factors[i], expected / expected.sum())
 
 
-def test_the_executed_action_drives_the_next_transition(ff):
-    """After ask_where people may point: the activity HMM's next step uses that act's T."""
-    plain, asked = modes.FeatureTracker(ff), modes.FeatureTracker(ff)
+def test_the_robot_s_act_drives_the_next_transition(ff):
+    """Asked where, people who want a cup point: the joint HMM's next step uses that act's T
+    (read off the robot's utterance, not the executed action), once."""
+    plain, asked = tracker.FeatureTracker(ff), tracker.FeatureTracker(ff)
     for tr in (plain, asked):
         for t in range(40):
             _feed(tr, t, activity=("idle", 0.95))
             tr.tick(t * TICK)
-    asked.on_executed("ask_where", "succeeded")
-    a = ff.hmm_for("activity")
-    j = ff.index("activity")
-    before = asked.probs[j].copy()
+    g = ff.group_for("activity")
+    i = ff.factor(g.name)
     for tr in (plain, asked):
         tr.tick(40 * TICK)
-    np.testing.assert_allclose(asked.probs[j], before @ a.hmm.T[a.hmm.robot_acts.index("ask_where")])
+    asked.on_executed("ask_where", "succeeded")        # an executed action is no act here ...
+    np.testing.assert_array_equal(asked.factors[i], plain.factors[i])
+    asked.on_act(40 * TICK, "ask_where")                # ... the robot's utterance is
+    before = asked.factors[i].copy()
+    for tr in (plain, asked):
+        tr.tick(41 * TICK)
+    np.testing.assert_allclose(asked.factors[i], before @ g.T[g.act("ask_where")])
+    j = ff.index("activity")
     point = ff.categories[j].index("point_a")
     assert asked.probs[j][point] > plain.probs[j][point] + 0.01
-    asked.tick(41 * TICK)  # the act drives one transition only; then idle again
-    np.testing.assert_allclose(asked.probs[j], (before @ a.hmm.T[1]) @ a.hmm.T[0])
+    asked.tick(42 * TICK)  # the act drives one transition only; then idle again
+    np.testing.assert_allclose(asked.factors[i], (before @ g.T[g.act("ask_where")]) @ g.T[0])
+
+
+def _there(ff, holding="none"):
+    """A tracker at the waiting spot with a person there who waved (the camera saw them)."""
+    tr = tracker.FeatureTracker(ff)
+    for t in range(40):
+        _feed(tr, t, activity=("idle", 0.9), ft=0.25 * 9.81 if holding == "cup" else 0.0)
+        tr.tick(t * TICK)
+    return tr
+
+
+def _p(tr, ff, feature, category):
+    return float(tr.probs[ff.index(feature)][ff.categories[ff.index(feature)].index(category)])
+
+
+def test_an_answer_is_measured_with_its_question_s_table(ff):
+    """Within the answer window, 'yes' after 'to table A?' supports A; the plain table (the
+    same 'yes' unprompted) cannot tell A from B."""
+    prompted, unprompted = _there(ff, "cup"), _there(ff, "cup")
+    prompted.on_act(40 * TICK, "verify_a")
+    for tr in (prompted, unprompted):
+        tr.tick(41 * TICK)
+        tr.on_speech(60 * TICK, ("yes", "no", "silence"), (0.8, 0.15, 0.05))   # 1 s after the question
+        tr.tick(60 * TICK)
+    assert _p(prompted, ff, "dialogue", "cup_a") > 3 * _p(prompted, ff, "dialogue", "cup_b")
+    assert _p(unprompted, ff, "dialogue", "cup_a") == pytest.approx(_p(unprompted, ff, "dialogue", "cup_b"), rel=1e-9)
+
+
+def test_a_question_nobody_answers_is_evidence_that_nobody_is_there(ff):
+    """No answer within the window (3 s): once, the answer table's silence column: a person
+    there answers 19 times in 20, nobody never."""
+    tr = _there(ff)
+    before = _p(tr, ff, "dialogue", "absent")
+    tr.on_act(40 * TICK, "ask")
+    t = 41
+    for t in range(41, 105):                        # heard nothing for more than 3 s (60 ticks) after it
+        tr.on_speech(t * TICK, ("silence",), (1.0,), heard=False)
+        tr.tick(t * TICK)
+    after = _p(tr, ff, "dialogue", "absent")
+    assert after > 5 * before
+    g = ff.group_for("speech")
+    i = ff.factor(g.name)
+    then = tr.factors[i].copy()
+    for t in range(105, 140):                       # the silence counts once: later reports are no evidence
+        tr.on_speech(t * TICK, ("silence",), (1.0,), heard=False)
+        tr.tick(t * TICK)
+    np.testing.assert_allclose(tr.factors[i], then @ np.linalg.matrix_power(g.T[0], 35))
+
+
+def test_said_b_once_and_pointed_at_b_three_times_the_belief_says_b(ff):
+    """Evidence must add up across speech and gestures. A person who wants a cup, the robot
+    holding it and asking where: heard "b" once and seen pointing at B three times, each report
+    as sure as the simulated recognisers are at the waiting spot (0.75 and 0.8, benchmarks/
+    recognizers.py): P(cup_b) above 0.9 at the end, after the gesture is over (the product of
+    separate filters forgot the pointing as soon as the activity filter did)."""
+    tr = _there(ff, "cup")
+    tr.tick(40 * TICK)
+    tr.on_act(40 * TICK, "ask_where")
+    t0 = 41
+    for t in range(t0, t0 + 100):
+        ns = t * TICK
+        tr.on_localization(ns, WAIT, COV)
+        tr.on_force_torque(ns, (0.0, 0.0, -0.25 * 9.81, 0.0, 0.0, 0.0))
+        if t == t0 + 28:
+            tr.on_speech(ns, ("b", "a", "silence"), (0.75, 0.15, 0.1))
+        else:
+            tr.on_speech(ns, ("silence",), (1.0,), heard=False)
+        if t in (t0 + 20, t0 + 30, t0 + 40):
+            tr.on_activity(ns, ("point_b", "point_a", "idle"), (0.8, 0.1, 0.1))
+        else:
+            tr.on_activity(ns, ("idle",), (1.0,), seen=False)
+        tr.tick(ns)
+    b = fuse(ff.fusion, tr.factors)
+    p_b = sum(p for s, p in zip(ff.fusion.states, b) if s.endswith("cup_for_b"))
+    assert p_b > 0.9
+    assert _p(tr, ff, "activity", "point_b") < 0.5       # the gesture is over: activity stays transient
 
 
 def test_holding_follows_force_torque_and_grasps(ff):
-    tr = modes.FeatureTracker(ff)
+    tr = tracker.FeatureTracker(ff)
     k = ff.index("holding")
     cup = ff.categories[k].index("cup")
     tr.tick(0)
@@ -238,7 +329,7 @@ def test_holding_follows_force_torque_and_grasps(ff):
 
 def test_a_silent_sensor_goes_stale_and_keeps_predicting(ff):
     cfg = TimeConfig(stale_after_ns=1_000_000_000, location_diffusion_m2_per_s=0.5)
-    tr = modes.FeatureTracker(ff, cfg)
+    tr = tracker.FeatureTracker(ff, cfg)
     for t in range(10):
         _feed(tr, t, speech=("want", 0.5))
         assert tr.tick(t * TICK).stale == ()
@@ -260,18 +351,18 @@ def test_a_silent_sensor_goes_stale_and_keeps_predicting(ff):
 
 
 def test_staleness_counts_from_the_first_tick(ff):
-    tr = modes.FeatureTracker(ff, TimeConfig(stale_after_ns=200_000_000))
+    tr = tracker.FeatureTracker(ff, TimeConfig(stale_after_ns=200_000_000))
     assert tr.tick(10 * TICK).stale == ()
     assert tr.tick(15 * TICK).stale == ff.features  # nothing ever measured, 250 ms later
 
 
 def test_without_diffusion_a_stale_gaussian_is_kept(ff):
-    tr = modes.FeatureTracker(ff, TimeConfig(location_diffusion_m2_per_s=0.0))
+    tr = tracker.FeatureTracker(ff, TimeConfig(location_diffusion_m2_per_s=0.0))
     tr.on_localization(0, (2.15, 2.5, 0.0), COV)  # near the edge of the waiting spot
     first = tr.tick(0).state.probs[ff.index("location")].copy()
     later = tr.tick(100 * TICK).state.probs[ff.index("location")]
     np.testing.assert_array_equal(first, later)
-    spread = modes.FeatureTracker(ff, TimeConfig(location_diffusion_m2_per_s=0.05))
+    spread = tracker.FeatureTracker(ff, TimeConfig(location_diffusion_m2_per_s=0.05))
     spread.on_localization(0, (2.15, 2.5, 0.0), COV)
     assert spread.tick(100 * TICK).state.probs[ff.index("location")][0] < first[0]
 
@@ -314,7 +405,7 @@ def test_a_measurement_making_every_state_impossible_is_rejected(ff):
     keep = [k for k, s in enumerate(ff.fusion.states) if not s.startswith("table_a")]
     fusion = Fusion(ff.fusion.features, ff.fusion.categories, tuple(ff.fusion.states[k] for k in keep),
                     tuple(mask[keep] for mask in ff.fusion.membership))
-    tr = modes.FeatureTracker(dataclasses.replace(ff, fusion=fusion))
+    tr = tracker.FeatureTracker(dataclasses.replace(ff, fusion=fusion))
     tr.tick(0)
     before = [p.copy() for p in tr.probs]
     with pytest.raises(Rejected, match="inconsistent with every state") as e:
@@ -401,7 +492,9 @@ _labels = {"speech": ("silence", "want", "no", "a", "b", "yes"), "activity": ("p
 
 @st.composite
 def _events(draw):
-    kind = draw(st.sampled_from(("loc", "speech", "activity", "ft", "executed", "tick")))
+    kind = draw(st.sampled_from(("loc", "speech", "activity", "ft", "executed", "act", "tick")))
+    if kind == "act":
+        return kind, draw(st.sampled_from(("ask", "ask_where", "verify_a", "verify_b", "idle", "greet")))
     if kind == "loc":
         x, y = draw(st.floats(-1, 9)), draw(st.floats(-1, 7))
         a, b, c = draw(st.floats(1e-4, 2.0)), draw(st.floats(1e-4, 2.0)), draw(st.floats(-0.99, 0.99))
@@ -417,7 +510,7 @@ def _events(draw):
     if kind == "ft":
         return kind, (0.0, 0.0, draw(st.floats(-20, 20)), 0.0, 0.0, 0.0)
     if kind == "executed":
-        return kind, (draw(st.sampled_from(ACTIONS)), draw(st.sampled_from(modes.OUTCOMES)))
+        return kind, (draw(st.sampled_from(ACTIONS)), draw(st.sampled_from(tracker.OUTCOMES)))
     return kind, draw(st.integers(0, 40))
 
 
@@ -444,6 +537,8 @@ def test_any_valid_input_keeps_the_belief_a_distribution(ff, model, events, mode
             elif kind == "executed":
                 m.on_executed(*arg, start, now)
                 start = now
+            elif kind == "act":
+                m.on_act(now, arg)
             else:
                 now += arg * TICK
         except Rejected:

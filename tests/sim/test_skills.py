@@ -120,11 +120,12 @@ def test_speak_reaches_the_person_and_monitor_turns_the_camera_on():
         assert run(w, srv, "SpeakText", {"utterance": "ask"}).state is SkillState.SUCCEEDED
         said = [e.value for _ in range(40) for e in w.tick().events if e.kind == "utterance"]
         assert "no" in said
-        assert not any(w.tick().activity for _ in range(20))          # camera off
+        glances = sum(len(w.tick().activity) for _ in range(40))    # not monitoring: a look a second
+        assert glances == 2
         seen = []
         s = run(w, srv, "MonitorHumanActivity", {"duration_s": 2.0},
                 on_tick=lambda m: seen.append(len(m.activity)))
-        assert s.state is SkillState.SUCCEEDED and sum(seen) >= 3
+        assert s.state is SkillState.SUCCEEDED and sum(seen) >= 3   # monitoring: two a second
         assert not w.camera_on
 
 
@@ -154,7 +155,7 @@ def test_each_skill_can_be_halted(skill, params, node):
         elif skill == "SpeakText":                 # halted before the end: nothing was said
             assert not [e for m in ticks for e in m.events if e.kind == "utterance" and e.value != "silence"]
         else:
-            assert not w.camera_on and not any(m.activity for m in ticks)
+            assert not w.camera_on and sum(len(m.activity) for m in ticks) <= 2   # glances only
         assert before.person_present
 
 
