@@ -229,12 +229,16 @@ class GraspObject(_ArmSkill):
     phases = ("perceive", "pregrasp", "descend", "close", "lift")
     params = (Param("object", str, "cup", ("cup",)), Param("timeout_s", float, 30.0))
     PERCEPTION_SIGMA_M = 0.004
+    PERCEIVE_S = 1.0
+    """The camera looks at the surface this long before the arm moves (or the grasp gives up)."""
 
     def _step(self, now_ns: int) -> SkillFeedback | SkillResult:
         w, ph = self.world, self.phase()
         if ph == "perceive":
             if w.state.held >= 0:
                 return SkillResult(False, "already holding a cup")
+            if self.elapsed_s(now_ns) + 1e-9 < self.PERCEIVE_S:
+                return SkillFeedback(0.0, ph)
             base, yaw = self.arm_base()
             free = [i for i in range(len(w.cups))]
             seen = [w.cup_position(i) + w.rng.normal(0.0, self.PERCEPTION_SIGMA_M, 3) for i in free]

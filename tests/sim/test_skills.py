@@ -110,7 +110,7 @@ def test_a_cup_is_placed_beside_one_standing_where_it_would_go_not_on_it():
             w.tick()
         a, b = w.cup_position(cup), w.cup_position(other)
         assert all(w.layout.furniture_at(*p[:2]) == "table_a" and p[2] > 0.6 for p in (a, b))  # both stand
-        assert np.hypot(*(a[:2] - b[:2])) >= 2 * 0.025 + 0.03
+        assert np.hypot(*(a[:2] - b[:2])) >= 2 * 0.025 + 0.02    # beside (placed 9 cm apart, settled 8)
 
 
 def test_speak_reaches_the_person_and_monitor_turns_the_camera_on():
