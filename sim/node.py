@@ -97,7 +97,8 @@ class SimNode(Driver):
             check_display()
         if world is not None:
             kw.update(behaviour=world.behaviour, noise=world.noise, occlusion=world.occlusion,
-                      speech_accuracy=world.speech, activity_accuracy=world.activity)
+                      speech_accuracy=world.speech, activity_accuracy=world.activity,
+                      clear_after_s=world.clear_after_s)
         if behaviour is not None:
             kw["behaviour"] = behaviour
         self.config = dataclasses.replace(base, **kw)

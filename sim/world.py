@@ -98,6 +98,7 @@ class WorldConfig:
     activity_period_s: float = 0.5    # the camera looks this often while MonitorHumanActivity runs ...
     glance_period_s: float | None = 1.0   # ... and this often otherwise (None: only while monitoring)
     camera_always_on: bool = False    # look every activity_period_s, monitoring or not
+    clear_after_s: float | None = 60.0    # staff take a cup left on a table after this (the world's)
     odometry: OdometryNoise = OdometryNoise()
     landmarks: LandmarkSensor = LandmarkSensor()
     behaviour: HumanBehaviour = HumanBehaviour()
@@ -150,6 +151,7 @@ class _State:
     last_activity_s: float = 0.0
     prev_pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
     served: list[int] = field(default_factory=list)   # cups delivered to the person now there
+    left: dict[int, float] = field(default_factory=dict)   # cup -> since when it stands away from the counter
 
 
 class World:
@@ -325,7 +327,10 @@ class World:
         self.state.tick += 1
         events = tuple(self.people.step(self.dt))
         if any(e.kind == "leave" and e.value == "served" for e in events):
-            self._restock()
+            self._restock(self.state.served)
+            self.state.served.clear()
+        if self.state.tick % self.config.tick_hz == 0 and self.config.clear_after_s is not None:
+            self._clear_tables()
         self.ambient.step(self.dt, self.ambient_rng)
         self._show_person()
         true = self.true_pose()
@@ -508,17 +513,34 @@ class World:
         """Cup ``i`` was delivered to the person: they take it when they leave (:meth:`_restock`)."""
         self.state.served.append(i)
 
-    def _restock(self) -> None:
-        """A served person leaves with their cup; a clean one appears on a free slot of the
-        layout's cups (the counter), so the cafeteria never runs out."""
-        for i in self.state.served:
+    def _restock(self, cups) -> None:
+        """Cups taken away (by a served person, or cleared by the staff) come back clean on a
+        free slot of the layout's cups (the counter), so the cafeteria never runs out."""
+        for i in cups:
             others = [self.cup_position(j)[:2] for j in range(len(self.cups)) if j != i]
             for x, y in self.layout.cups:
                 if all(np.hypot(x - q[0], y - q[1]) > 2 * CUP_RADIUS_M for q in others):
                     top = self.layout.furniture[self.layout.furniture_at(x, y)].height_m
                     self.move_cup(i, (x, y, top + CUP_HEIGHT_M / 2 + 0.001))
                     break
-        self.state.served.clear()
+            self.state.left.pop(i, None)
+
+    def _clear_tables(self) -> None:
+        """Staff take a cup that has stood on a table (not the counter) nobody was served on
+        for ``clear_after_s`` (checked once a second)."""
+        home = {self.layout.furniture_at(x, y) for x, y in self.layout.cups}
+        now = self.now_s
+        for i in range(len(self.cups)):
+            if i == self.state.held or i in self.state.served:
+                self.state.left.pop(i, None)
+                continue
+            on = self.standing_on(self.cup_position(i))
+            if on in home or on == "":
+                self.state.left.pop(i, None)
+                continue
+            since = self.state.left.setdefault(i, now)
+            if now - since >= self.config.clear_after_s:
+                self._restock([i])
 
     def move_cup(self, i: int, position: tuple[float, float, float]) -> None:
         """Put cup ``i`` somewhere else (a test, or a person moving it)."""

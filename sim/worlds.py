@@ -31,7 +31,7 @@ DEFAULT = "cafeteria"
 SPEECH_KEYS = ("bias", "distance_weight", "noise_weight", "sigma", "q_min", "q_max")
 ACTIVITY_KEYS = ("bias", "range_weight", "occlusion_weight", "sigma", "q_min", "q_max")
 PROCESS_KEYS = ("mean", "reversion_per_s", "sigma")
-SECTIONS = ("people", "speech", "activity", "ambient")
+SECTIONS = ("people", "speech", "activity", "ambient", "staff")
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,8 @@ class WorldSpec:
     activity: Accuracy
     noise: OrnsteinUhlenbeck
     occlusion: OrnsteinUhlenbeck
+    clear_after_s: float | None = 60.0
+    """Staff take a cup left on a table after this many seconds (None: never)."""
 
     def ambient(self) -> Ambient:
         """The ambient conditions at the start of a run (each at its process's mean)."""
@@ -168,7 +170,13 @@ def _spec(path, name: str, w: Mapping) -> WorldSpec:
                                   f"reversion_per_s {p['reversion_per_s']:g} > 0 and sigma {p['sigma']:g} >= 0")
                 procs[k] = OrnsteinUhlenbeck(p["mean"], p["reversion_per_s"], p["sigma"])
         noise, occlusion = procs.get("noise", noise), procs.get("occlusion", occlusion)
-    return WorldSpec(name, behaviour, speech, activity, noise, occlusion)
+    clear = d.clear_after_s
+    if "staff" in w:
+        staff = _table(path, ("world", "staff"), w["staff"], ("clear_after_s",))
+        clear = staff["clear_after_s"]
+        if not clear > 0:
+            raise KbError(path, ("world", "staff", "clear_after_s"), f"{clear:g}: expected seconds > 0")
+    return WorldSpec(name, behaviour, speech, activity, noise, occlusion, clear)
 
 
 def _file(scenario: Scenario):

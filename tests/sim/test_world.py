@@ -123,3 +123,19 @@ def test_an_obstacle_on_the_way_gets_the_robot_stuck():
     with World(L, seed=1) as w:
         status = drive(w, "counter")
     assert status.state.value == "failed" and status.reason.startswith("stuck at")
+
+
+def test_staff_clear_a_cup_left_on_a_table_and_the_counter_gets_it_back():
+    """A cup put on a table nobody was served on is cleared after clear_after_s: the counter
+    never runs out of cups (two cups put wrongly would otherwise leave none to fetch)."""
+    from sim.world import CUP_HEIGHT_M
+
+    with World(seed=0, config=WorldConfig(clear_after_s=3.0)) as w:
+        table = w.layout.furniture["table_b"]
+        w.move_cup(0, (table.x_m, table.y_m, table.height_m + CUP_HEIGHT_M / 2 + 0.001))
+        for _ in range(40):
+            w.tick()
+        assert w.standing_on(w.cup_position(0)) == "table_b"       # two seconds: still there
+        for _ in range(60):
+            w.tick()
+        assert w.standing_on(w.cup_position(0)) == "counter"       # after three: back on the counter

@@ -41,6 +41,7 @@ def test_the_waiter_world_is_frozen(waiter):
             assert (acc.bias, *acc.weights, acc.sigma, acc.q_min, acc.q_max) == pytest.approx(flat, rel=1e-12)
         for proc, want in ((w.noise, noise), (w.occlusion, occlusion)):
             assert (proc.mu, proc.theta, proc.sigma) == pytest.approx(want, rel=1e-12)
+        assert w.clear_after_s == 60.0
 
 
 def test_the_world_is_not_the_robot_s_model(waiter):
