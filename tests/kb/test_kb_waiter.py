@@ -27,6 +27,14 @@ def waiter(waiter_dir):
 
 
 @pytest.fixture(scope="module")
+def shipped(waiter_dir):
+    """The alpha vectors of kb/waiter/policy.npz (tests/reasoner checks it fits the model)."""
+    from layers.pomdp import policy_file
+
+    return policy_file.load(waiter_dir / "policy.npz").vectors
+
+
+@pytest.fixture(scope="module")
 def Q(waiter):
     mdp = pytest.importorskip("layers.pomdp.mdp")
     return mdp.value_iteration(waiter[1], precision=1e-8).Q
@@ -111,13 +119,15 @@ def test_mdp_policy_serves(waiter, Q):
                for h in ("absent", "nocup"))
 
 
-def lookahead(m, Q, b: np.ndarray) -> dict[str, float]:
+def lookahead(m, V, b: np.ndarray) -> dict[str, float]:
+    """One step ahead, every observation, with the value ``max_k V[k] . b'`` at the leaves (V: Q
+    of the MDP, or a policy's alpha vectors)."""
     out = {}
     for a in range(m.n_actions):
         po = observation_probability(m, b, a)
         v = float(b @ m.R[a])
         for o in np.flatnonzero(po > 1e-12):
-            v += m.discount * po[o] * float((Q @ update(m, b, a, int(o))).max())
+            v += m.discount * po[o] * float((V @ update(m, b, a, int(o))).max())
         out[m.actions[a]] = v
     return out
 
@@ -134,13 +144,16 @@ def choose(m, Q, b) -> str:
     return max(values, key=values.get)
 
 
-def test_asks_when_unsure_fetches_when_asked_delivers_where_asked(waiter, Q):
+def test_asks_when_unsure_fetches_when_asked_delivers_where_asked(waiter, shipped):
+    """A one-step lookahead with the shipped policy's value at the leaves (what the reasoner
+    acts on; QMDP at the leaves would price information as free and prefer waiting to asking)."""
     _, m, _ = waiter
+    Q = shipped
     step = lambda b, a, o: update(m, b, m.actions.index(a), m.observations.index(o))  # noqa: E731
-    # at the counter, unsure whether the person wants a cup: do not gamble on the pick; sure: pick.
-    # (QMDP's lookahead prices information as free, so waiting there ties with asking from afar,
-    # where the recogniser hears 0.42 of the words and a person asked may walk away.)
-    assert choose(m, Q, belief(m, counter_wants=0.7, counter_nocup=0.3)) in INFO | {"idle"}
+    # at the counter, unsure whether the person wants a cup: ask rather than pick; sure: pick
+    # (the robot gambles on a pick from about two to one on: from there a question is heard 0.42
+    # of the time, and a person asked may walk away)
+    assert choose(m, Q, belief(m, counter_wants=0.6, counter_nocup=0.4)) in INFO
     assert choose(m, Q, belief(m, counter_wants=0.97, counter_nocup=0.03)) == "pick"
     # asked at the waiting spot: fetch when the answer is "want", not when it is "no"
     unsure = belief(m, wait_wants=0.5, wait_nocup=0.5)
