@@ -34,17 +34,27 @@ when the node is built (:func:`sim.scenario.check_vocabulary`).
 from __future__ import annotations
 
 import argparse
+import difflib
 import logging
+from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
 from layers.transport.bus import Bus, Handle
-from layers.transport.messages import SILENCE, Activity, Speech, TruthGesture, TruthRobotPose, TruthUtterance
+from layers.transport.messages import (SILENCE, Activity, Speech, TruthGesture, TruthIntent, TruthRobotPose,
+                                       TruthUtterance)
 from layers.transport.node import Node
 from sim.recognizer import (CalibratedRecognizer, RecognizerError, activity_features, activity_recognizer,
                             speech_features, speech_recognizer)
+from sim.sphinx import SphinxError
+
+if TYPE_CHECKING:
+    from sim.sphinx_node import SphinxListener
 
 log = logging.getLogger(__name__)
+
+ABSENT = "absent"
+"""``sim/truth/intent`` while nobody is there (:mod:`sim.node`)."""
 
 SPEECH_STREAM = 1
 ACTIVITY_STREAM = 2
@@ -83,24 +93,39 @@ class _Recognizing(Node):
 
 
 class SpeechNode(_Recognizing):
-    """Truth utterances in, one ``Speech`` n-best list per tick (robot pose truth) out."""
+    """Truth utterances in, one ``Speech`` n-best list per tick (robot pose truth) out.
+
+    ``listener``: the PocketSphinx backend (:class:`sim.sphinx_node.SphinxListener`) instead of
+    the calibrated model; it hears each utterance as audio and reports what it decoded."""
 
     name = "speech"
 
-    def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None) -> None:
+    def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None,
+                 listener: Callable[[np.random.Generator], SphinxListener] | None = None) -> None:
         rec = recognizer or speech_recognizer()
         if SILENCE not in rec.labels:
             raise RecognizerError(f"speech node: the recogniser's labels {list(rec.labels)} lack '{SILENCE}'")
         super().__init__(rec, seed, SPEECH_STREAM)
+        self.listener = listener(self.rng) if listener is not None else None
         self._silence = rec.index(SILENCE)
         self._pending: list[TruthUtterance] = []
         self._conditions = (DEFAULT_DISTANCE_M, DEFAULT_NOISE)
         self._last_tick_ns = -1
+        self.episode = 0
+        self._present = False
 
     def start(self, bus: Bus) -> None:
         self.bus = bus
         self._handles = [bus.subscribe("sim/truth/utterance", TruthUtterance, self._on_utterance),
                          bus.subscribe("sim/truth/robot_pose", TruthRobotPose, self._on_tick)]
+        if self.listener is not None:  # a new person (a new voice) on each arrival
+            self._handles.append(bus.subscribe("sim/truth/intent", TruthIntent, self._on_intent))
+
+    def _on_intent(self, msg: TruthIntent) -> None:
+        present = msg.intent != ABSENT
+        if present and not self._present:
+            self.episode += 1
+        self._present = present
 
     def _on_utterance(self, u: TruthUtterance) -> None:
         self._pending.append(u)
@@ -117,7 +142,7 @@ class SpeechNode(_Recognizing):
             self._conditions = (u.distance_m, u.noise)
             if u.utterance == SILENCE:  # the person kept silent: voice activity detection hears nothing
                 continue
-            heard = self._recognize("sim/truth/utterance", u.utterance, speech_features(*self._conditions))
+            heard = self._hear(u)
             if heard is not None:
                 reports.append((heard, True))
         if not reports:
@@ -126,8 +151,21 @@ class SpeechNode(_Recognizing):
             self.bus.publish("control/speech", speech_message(now, nbest, voiced))
             self.published += 1
 
+    def _hear(self, u: TruthUtterance) -> dict[str, float] | None:
+        if self.listener is None:
+            return self._recognize("sim/truth/utterance", u.utterance, speech_features(*self._conditions))
+        try:
+            return self.listener.hear(u.utterance, u.distance_m, u.noise, self.episode)
+        except SphinxError as e:
+            self.bus.diagnostics.count_rejected("sim/truth/utterance", "unknown label", str(e))
+            log.warning("sim/truth/utterance: %s", e)
+            return None
+
     def heard_nothing(self) -> dict[str, float]:
-        """``P(t | h = silence, q)``, ``q`` drawn for the latest conditions (module docstring)."""
+        """``P(t | h = silence, q)``, ``q`` drawn for the latest conditions (module docstring);
+        with the sphinx backend, its calibrated report of a rejection."""
+        if self.listener is not None:
+            return self.listener.heard_nothing(*self._conditions)
         rec = self.recognizer
         q = rec.accuracy.draw(speech_features(*self._conditions)[None, :], self.rng)
         return rec.nbest(rec.posterior(np.array([self._silence]), q)[0])
@@ -193,18 +231,54 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
              help="keep the K most likely labels (default: all, the exact posterior)")
 
 
-def _check(args: argparse.Namespace) -> None:
+BACKENDS = ("calibrated", "sphinx")
+"""Speech backends: the calibrated generative model (:mod:`sim.recognizer`) or PocketSphinx on
+synthesised speech in cafeteria noise (:mod:`sim.sphinx_node`)."""
+
+
+def add_speech_arguments(parser: argparse.ArgumentParser) -> None:
+    """Flags of ``layers run speech``: those of :func:`add_arguments` and ``--backend``
+    (``--speech-backend`` too, the name ``layers launch`` passes on)."""
+    add_arguments(parser)
+    parser.add_argument("--backend", "--speech-backend", dest="backend", choices=BACKENDS, default="calibrated",
+             help="calibrated: the generative model (default); sphinx: PocketSphinx decodes synthesised "
+                  "speech in cafeteria noise (pip install '.[asr]', apt-get install espeak-ng)")
+
+
+def _check(args: argparse.Namespace):
     from sim.node import load_scenario
     from sim.scenario import check_vocabulary
 
     if getattr(args, "scenario", None):
-        check_vocabulary(load_scenario(args.scenario))
+        scenario = load_scenario(args.scenario)
+        check_vocabulary(scenario)
+        return scenario
+    return None
+
+
+def speech_node(seed: int, backend: str = "calibrated", scenario=None, n_best: int | None = None) -> SpeechNode:
+    """The ``speech`` node of ``backend`` (:data:`BACKENDS`); ``sphinx`` reads its phrases,
+    acoustics and calibration from ``scenario``'s ``[speech_sphinx]`` (default: the waiter's)."""
+    if backend not in BACKENDS:
+        close = difflib.get_close_matches(backend, BACKENDS, n=1)
+        raise RecognizerError(f"speech: unknown backend '{backend}'" + (f"; did you mean '{close[0]}'?" if close
+                              else "") + f" (backends: {', '.join(BACKENDS)})")
+    if backend == "calibrated":
+        return SpeechNode(seed, speech_recognizer(n_best))
+    from sim.node import load_scenario
+    from sim.sphinx import config_for
+    from sim.sphinx_node import SphinxListener
+
+    config = config_for(scenario if scenario is not None else load_scenario("waiter"))
+    listener = SphinxListener.factory(config, seed)  # fails here, at start, without pocketsphinx or espeak-ng
+    return SpeechNode(seed, speech_recognizer(n_best), listener=listener)
 
 
 def make_speech_node(args: argparse.Namespace) -> SpeechNode:
-    """``layers run speech``: example ``layers run speech --scenario waiter --seed 3``."""
-    _check(args)
-    return SpeechNode(getattr(args, "seed", 0) or 0, speech_recognizer(getattr(args, "n_best", None)))
+    """``layers run speech``: example ``layers run speech --scenario waiter --seed 3 --backend sphinx``."""
+    scenario = _check(args)
+    return speech_node(getattr(args, "seed", 0) or 0, getattr(args, "backend", None) or "calibrated",
+                       scenario, getattr(args, "n_best", None))
 
 
 def make_activity_node(args: argparse.Namespace) -> ActivityNode:

@@ -21,6 +21,9 @@ table           required  contents
 ``programs``    no        reserved (Flexible Programs, another issue): kept raw, not interpreted
 ==============  ========  =============================================================
 
+``speech_sphinx`` (optional) is reserved too: the PocketSphinx speech backend's phrases,
+acoustics and calibration, kept raw and read by ``sim.sphinx.config_for``.
+
 A top-level table close to a known name is taken for a typo (error with a suggestion); any
 other unknown table is kept raw in ``Scenario.reserved`` with a warning. Probabilities in the
 HMM tables may be expressions over ``[params]``, like rule numbers.
@@ -55,9 +58,9 @@ log = logging.getLogger(__name__)
 
 TOLERANCE = 1e-6
 KNOWN = ("scenario", "features", "states", "coverage", "actions", "sources", "params", "rules",
-         "regions", "navigation", "hmm", "holding", "hierarchy", "programs")
+         "regions", "navigation", "hmm", "holding", "hierarchy", "programs", "speech_sphinx")
 REQUIRED = ("scenario", "features", "states", "actions", "sources", "rules")
-RESERVED = ("hierarchy", "programs")
+RESERVED = ("hierarchy", "programs", "speech_sphinx")
 
 
 def _read(path: Path) -> dict:

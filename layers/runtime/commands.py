@@ -28,6 +28,7 @@ EPILOG_ROUTER = """example:
 EPILOG_LAUNCH = """examples:
   layers launch waiter --controller fpomdp --minutes 3 --rate max --record run.mcap
   layers launch waiter --nodes filter,reasoner,sequencer,sim --restart --json
+  layers launch waiter --speech-backend sphinx --minutes 1 --rate max --record run.mcap
 """
 EPILOG_DEMO = """example:
   layers demo --minutes 3 --rate max     (records to recordings/demo-YYYYmmdd-HHMMSS.mcap)
@@ -153,12 +154,19 @@ def _progress(text: str) -> None:
 def launch_system(args: argparse.Namespace, record: Path | None) -> int:
     from layers.runtime import launch, registry
 
+    if args.speech_backend is not None:
+        from sim.recognizer_node import BACKENDS
+
+        if args.speech_backend not in BACKENDS:
+            close = difflib.get_close_matches(args.speech_backend, BACKENDS, n=1)
+            raise _cli_error(f"--speech-backend: unknown backend '{args.speech_backend}'"
+                             + (f"; did you mean '{close[0]}'?" if close else "") + f" (one of {', '.join(BACKENDS)})")
     flags = {"--scenario": args.scenario, "--controller": args.controller, "--minutes": args.minutes,
-             "--rate": args.rate, "--seed": args.seed}
+             "--rate": args.rate, "--seed": args.seed, "--speech-backend": args.speech_backend}
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
     run = {"scenario": args.scenario, "controller": args.controller or "fpomdp",
            "seed": 0 if args.seed is None else args.seed,  # the processes' defaults when not given
-           "rate": args.rate or "1", "minutes": args.minutes}
+           "rate": args.rate or "1", "minutes": args.minutes, "speech_backend": args.speech_backend}
     options = launch.LaunchOptions(
         nodes=nodes, flags=flags, run={k: str(v) for k, v in run.items() if v is not None}, record=record, restart=args.restart, minutes=args.minutes,
         namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
@@ -210,6 +218,9 @@ def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
     p.add_argument("--rate", default="max" if demo else None, metavar="R",
                    help="simulated seconds per wall second, or 'max'" + (" (default max)" if demo else ""))
     p.add_argument("--seed", type=int, default=0 if demo else None, metavar="K", help="random seed")
+    p.add_argument("--speech-backend", default=None, metavar="NAME",
+                   help="the speech process's recogniser (its --backend): the calibrated model (default) or "
+                        "sphinx, PocketSphinx on synthesised speech (pip install '.[asr]' and espeak-ng)")
     if not demo:
         p.add_argument("--record", metavar="FILE.mcap", help="record everything to FILE.mcap")
     p.add_argument("--restart", action="store_true", help="restart a process that dies")

@@ -3,9 +3,10 @@
 :data:`NODES` maps each process of DESIGN.md to ``"module:factory"``. The factory takes the
 parsed :class:`argparse.Namespace` and returns a :class:`~layers.transport.process.Node`; the
 same module's ``add_arguments(parser)``, if it has one, adds the node's own flags (``--scenario``,
-``--controller``, ``--rate`` ...). Modules are imported lazily, so ``layers --help`` does not
-load PyBullet, and a process whose module is not written yet fails with :class:`NodeUnavailable`
-(one line), not a traceback.
+``--controller``, ``--rate`` ...); a module that serves several processes may give one of them
+flags of its own with ``add_{name}_arguments(parser)``, used instead. Modules are imported
+lazily, so ``layers --help`` does not load PyBullet, and a process whose module is not written
+yet fails with :class:`NodeUnavailable` (one line), not a traceback.
 
 Extra processes (tests, experiments) come from the environment variable ``LAYERS_NODES``:
 ``"name=module:factory,other=module:factory"``. Child processes of ``layers launch`` inherit
@@ -96,7 +97,7 @@ def available(name: str) -> bool:
 def add_node_arguments(name: str, parser: argparse.ArgumentParser) -> None:
     """Add process ``name``'s own flags to ``parser`` (its module's ``add_arguments``, if any)."""
     module = load_module(name)
-    add = getattr(module, "add_arguments", None)
+    add = getattr(module, f"add_{name}_arguments", None) or getattr(module, "add_arguments", None)
     if add is not None:
         add(parser)
 
