@@ -26,6 +26,13 @@ what a report says does not depend on the timing of the run.
   with ``seen=False`` and the recogniser's prior (no evidence). Every report is stamped with the
   tick it is published at, so the filter can wait for it (layers/filter/schedule.py).
 
+The speech process has a second backend, ``--backend sphinx`` (``layers launch ...
+--speech-backend sphinx``; :func:`speech_node`): the person's words are synthesised in the
+person's voice, mixed with cafeteria noise at the SNR of the truth's conditions and decoded by
+PocketSphinx (:mod:`sim.sphinx_node`); its reports take the place of the model's, in the same
+``Speech`` message, on the same ticks. A new person (an arrival on ``sim/truth/intent``) gets
+a new voice. Between utterances it reports its calibrated rejection (``heard=False``).
+
 A truth label the recogniser does not know is counted in diagnostics (reason ``unknown
 label``) and skipped; a kb whose vocabulary differs from the recognisers' is refused earlier,
 when the node is built (:func:`sim.scenario.check_vocabulary`).

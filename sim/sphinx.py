@@ -23,13 +23,15 @@ has no score (``-inf``). The list may contain paths that end inside a phrase ("i
     z_l = -g / T + b_l                      (a label without one: beyond the list)
     P(l) = (1 - eps) softmax(z)_l + eps / K
 
-``T`` is a temperature per frame (PocketSphinx's acoustic scores are far too sharp to be
-probabilities: the raw normalisation, ``T F = 1 nat``, puts almost all mass on the top
-hypothesis), ``b`` a bias per label (the decoder's silence and insertion penalties are not a
-prior of ours), ``g`` the score gap per frame assumed for labels beyond the list and ``eps`` a
-floor. They are fitted by maximum likelihood on held-out utterances (:func:`fit_calibration`)
-and kept in the kb. Under a uniform prior over the labels the result is the normalised
-likelihood the filter's eq. 5 needs (as for :mod:`sim.recognizer`).
+``T`` is a temperature per frame (PocketSphinx's likelihoods are far too sharp to be
+probabilities: normalised as they are, :func:`raw_distribution`, they put almost all mass on
+the top hypothesis, right or wrong), ``b`` a bias per label (the decoder's silence and
+insertion penalties are not a prior of ours), ``g`` the score gap per frame assumed for labels
+beyond the list and ``eps`` a floor. They are fitted by maximum likelihood on utterances at
+one SNR (:func:`fit_calibration`), one set per SNR (:class:`CalibrationTable`: at an SNR where
+words drown in babble, the same scores mean less), and kept in the kb. Under a uniform prior
+over the labels the result is the normalised likelihood the filter's eq. 5 needs (as for
+:mod:`sim.recognizer`).
 
 The decoder itself (:class:`SphinxDecoder`) wraps ``pocketsphinx.Decoder`` (imported when
 built: it is an optional extra, ``pip install '.[asr]'``); it holds no state between
@@ -55,9 +57,6 @@ log = logging.getLogger(__name__)
 LOG_BASE = 1.0001
 """PocketSphinx's log base: a score ``S`` is the log-likelihood ``S ln(1.0001)`` (x 2^10 for the
 acoustic scale shift; both are absorbed by the temperature)."""
-
-FRAME_S = 0.01
-"""PocketSphinx's frame period (100 frames per second)."""
 
 GARBAGE = {"garbage_sil": "SIL", "garbage_noise": "+NSN+", "garbage_babble": "+SPN+"}
 """Words (and their one phone) that stand for "nothing usable": label ``silence``."""

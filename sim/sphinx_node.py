@@ -30,7 +30,9 @@ import subprocess
 
 import numpy as np
 
-from sim.speech_audio import AudioError, Voice, read_wav
+from layers.transport.messages import SILENCE
+from sim.speech_audio import RATE_HZ, AudioError, Voice, mix, noise_only, read_wav, trim
+from sim.sphinx import Decoded, SphinxConfig, SphinxDecoder, SphinxError
 
 log = logging.getLogger(__name__)
 
@@ -68,10 +70,8 @@ class Espeak:
 class SphinxListener:
     """The person's words as audio, decoded: one ``hear`` per utterance (module docstring)."""
 
-    def __init__(self, config: "SphinxConfig", seed: int, rng: np.random.Generator,
-                 decoder: "SphinxDecoder | None" = None, synth: Espeak | None = None) -> None:
-        from sim.sphinx import SphinxDecoder
-
+    def __init__(self, config: SphinxConfig, seed: int, rng: np.random.Generator,
+                 decoder: SphinxDecoder | None = None, synth: Espeak | None = None) -> None:
         self.config = config
         self.seed = int(seed)
         self.rng = rng
@@ -80,11 +80,9 @@ class SphinxListener:
         self._voices: dict[int, Voice] = {}
 
     @classmethod
-    def factory(cls, config: "SphinxConfig", seed: int):
+    def factory(cls, config: SphinxConfig, seed: int):
         """``rng -> SphinxListener`` with the decoder and synthesiser built now (so a missing
         pocketsphinx or espeak-ng is reported when the process starts)."""
-        from sim.sphinx import SphinxDecoder
-
         decoder, synth = SphinxDecoder(config.vocabulary, n_best=config.n_best), Espeak()
         return lambda rng: cls(config, seed, rng, decoder, synth)
 
@@ -97,9 +95,6 @@ class SphinxListener:
     def audio(self, label: str, voice: Voice, snr_db: float) -> np.ndarray:
         """What the microphone hears when ``voice`` says one phrase of ``label`` at ``snr_db``
         (``silence``: noise as long as a phrase of that voice)."""
-        from layers.transport.messages import SILENCE
-        from sim.speech_audio import mix, noise_only, trim
-
         vocab = self.config.vocabulary
         if label == SILENCE:
             spoken = [x for x in vocab.labels if x != SILENCE]
@@ -107,12 +102,12 @@ class SphinxListener:
             phrases = vocab.phrases[other]
             words = trim(self.synth.say(voice, phrases[int(self.rng.integers(len(phrases)))]))
             lead = self.config.acoustics.lead_s
-            return noise_only(len(words) / 16000 + 2 * lead, self.rng, self.config.acoustics)
+            return noise_only(len(words) / RATE_HZ + 2 * lead, self.rng, self.config.acoustics)
         phrases = vocab.phrases[label]
         clean = self.synth.say(voice, phrases[int(self.rng.integers(len(phrases)))])
         return mix(clean, snr_db, self.rng, self.config.acoustics)
 
-    def decode(self, audio: np.ndarray):
+    def decode(self, audio: np.ndarray) -> Decoded:
         return self.decoder.decode(audio)
 
     def hear(self, label: str, distance_m: float, noise: float, episode: int) -> dict[str, float]:
@@ -120,8 +115,6 @@ class SphinxListener:
         by the person of ``episode`` at ``distance_m`` in ambient ``noise``."""
         vocab = self.config.vocabulary
         if label not in vocab.labels:
-            from sim.sphinx import SphinxError
-
             raise SphinxError(f"sphinx: unknown label '{label}'; expected one of {list(vocab.labels)}")
         voice = self.voice(episode)
         acoustics = self.config.acoustics
@@ -133,8 +126,6 @@ class SphinxListener:
         """The report of a period without an utterance: the calibrated distribution, at the
         expected SNR of the latest conditions, of a decoder whose only hypothesis is a garbage
         word (the rejection). Nothing is decoded: it is a function of the conditions."""
-        from layers.transport.messages import SILENCE
-
         labels = self.config.vocabulary.labels
         scores = np.where(np.array(labels) == SILENCE, 0.0, -np.inf)
         expected = self.config.acoustics.snr_db(distance_m, noise)

@@ -23,6 +23,14 @@ def test_quick_start_is_two_commands_and_ci_runs_the_second():
     assert "pip install -e ." in commands[0] and "layers " in commands[0]
 
 
+def test_ci_installs_what_the_readme_says_the_tests_need():
+    test_command = _quick_start()[1]
+    ci = (REPO / ".ci" / "run").read_text()
+    assert "'.[test,asr]'" in test_command          # the speech recogniser's tests run in CI
+    assert "apt-get install -y -qq espeak-ng" in ci and "command -v espeak-ng" in ci
+    assert "apt-get install -y espeak-ng" in (REPO / "README.md").read_text()
+
+
 def _imports(path: Path) -> set[str]:
     tree = ast.parse(path.read_text(), filename=str(path))
     names: set[str] = set()

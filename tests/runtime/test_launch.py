@@ -112,3 +112,20 @@ def test_launch_stops_everything_on_sigint_and_dies_with_its_children(launch, tm
     alive = [k for k in kids if Path(f"/proc/{k}").exists()
              and b"zombie" not in Path(f"/proc/{k}/status").read_bytes().lower()]
     assert alive == []
+
+
+def test_speech_backend_reaches_the_speech_process_alone(tmp_path):
+    from layers.runtime.launch import Launch, LaunchOptions
+
+    runner = Launch(LaunchOptions(nodes=("speech", "activity"), log_dir=tmp_path,
+                                  flags={"--speech-backend": "sphinx", "--seed": "3"}))
+    speech, activity = runner._argv("speech"), runner._argv("activity")
+    assert speech[speech.index("--speech-backend") + 1] == "sphinx" and "--seed" in speech
+    assert "--speech-backend" not in activity and "--seed" in activity
+
+
+def test_an_unknown_speech_backend_is_refused_with_a_suggestion(capsys):
+    from layers.cli import main
+
+    assert main(["launch", "waiter", "--speech-backend", "sphix", "--minutes", "0.01"]) == 2
+    assert "unknown backend 'sphix'; did you mean 'sphinx'?" in capsys.readouterr().err

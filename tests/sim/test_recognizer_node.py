@@ -178,3 +178,15 @@ def test_a_person_keeping_silent_is_not_an_utterance():
     say(sim, 1, "silence")
     tick(sim, 1)
     assert len(out) == 1 and not out[0].heard and out[0].utterances[0] == "silence"
+
+
+def test_only_speech_has_a_backend_flag_and_an_unknown_one_is_named():
+    from layers.runtime.commands import node_parser
+    from sim.recognizer import RecognizerError
+    from sim.recognizer_node import speech_node
+
+    assert node_parser("speech").parse_args(["--speech-backend", "sphinx"]).backend == "sphinx"
+    assert node_parser("speech").parse_args([]).backend == "calibrated"
+    assert "--backend" not in node_parser("activity")._option_string_actions
+    with pytest.raises(RecognizerError, match="unknown backend 'sphnx'; did you mean 'sphinx'"):
+        speech_node(0, "sphnx")

@@ -4,7 +4,7 @@ import ast
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-PURE = ("layout", "localization", "recognizer", "ambient", "forcetorque", "people")
+PURE = ("layout", "localization", "recognizer", "ambient", "forcetorque", "people", "speech_audio", "sphinx")
 
 
 def imported(path: Path) -> set[str]:
@@ -25,4 +25,4 @@ def test_skill_interface_is_robot_agnostic():
 def test_pure_sim_modules_take_no_physics_engine():
     for mod in PURE:
         names = imported(REPO / "sim" / f"{mod}.py")
-        assert not names & {"pybullet", "pybullet_data", "random", "time"}, mod
+        assert not names & {"pybullet", "pybullet_data", "random", "time", "subprocess", "shutil"}, mod
