@@ -17,25 +17,13 @@ best senone of that frame). A label's score is its best hypothesis's:
 has no score (``-inf``). The list may contain paths that end inside a phrase ("i" of
 "i want one"); they belong to no label and are skipped.
 
-**Distribution** (:class:`Calibration`). With ``F`` frames and the best score ``s* = max s_l``,
-
-    z_l = (s_l - s*) / (T F) + b_l          (a label with a score)
-    z_l = -g / T + b_l                      (a label without one: beyond the list)
-    P(l) = (1 - eps) softmax(z)_l + eps / K
-
-``T`` is a temperature per frame (PocketSphinx's likelihoods are far too sharp to be
-probabilities: normalised as they are, :func:`raw_distribution`, they put almost all mass on
-the top hypothesis, right or wrong), ``b`` a bias per label (the decoder's silence and
-insertion penalties are not a prior of ours), ``g`` the score gap per frame assumed for labels
-beyond the list and ``eps`` a floor. They are fitted by maximum likelihood on utterances at
-one SNR (:func:`fit_calibration`), one set per SNR (:class:`CalibrationTable`: at an SNR where
-words drown in babble, the same scores mean less), and kept in the kb. Under a uniform prior
-over the labels the result is the normalised likelihood the filter's eq. 5 needs (as for
-:mod:`sim.recognizer`).
+**Distribution**: the label scores go through the kb's calibration
+(:mod:`sim.speech_calibration`: Platt scaling of the top label, per expected SNR).
 
 The decoder itself (:class:`SphinxDecoder`) wraps ``pocketsphinx.Decoder`` (imported when
-built: it is an optional extra, ``pip install '.[asr]'``); it holds no state between
-utterances that matters, reads no file but its model at start, and decodes from memory.
+built: it is an optional extra, ``pip install '.[asr]'``); it resets its feature extraction
+(noise and cepstral-mean estimates) before each utterance, so an utterance decodes the same
+whatever came before; it reads no file but its model at start, and decodes from memory.
 """
 
 from __future__ import annotations
@@ -47,16 +35,12 @@ from dataclasses import dataclass, field
 from typing import Iterable
 
 import numpy as np
-from scipy.optimize import minimize
 
 from layers.transport.messages import SILENCE
 from sim.speech_audio import RATE_HZ, Acoustics, Voices, to_pcm16
+from sim.speech_calibration import LOG_BASE, Calibration, CalibrationError, CalibrationTable
 
 log = logging.getLogger(__name__)
-
-LOG_BASE = 1.0001
-"""PocketSphinx's log base: a score ``S`` is the log-likelihood ``S ln(1.0001)`` (x 2^10 for the
-acoustic scale shift; both are absorbed by the temperature)."""
 
 GARBAGE = {"garbage_sil": "SIL", "garbage_noise": "+NSN+", "garbage_babble": "+SPN+"}
 """Words (and their one phone) that stand for "nothing usable": label ``silence``."""
@@ -138,159 +122,14 @@ def label_scores(hypotheses: Iterable[tuple[str, float]], vocab: Vocabulary) -> 
 
 
 @dataclass(frozen=True)
-class Calibration:
-    """``P(l) = (1 - eps) softmax(z)_l + eps / K`` with ``z`` of the module docstring."""
-
-    temperature: float = 1.0 / (1024 * math.log(LOG_BASE) * 100)
-    """Score units per frame per unit of logit (the default: the decoder's own likelihoods, in
-    nats, for a one-second utterance)."""
-    bias: tuple[float, ...] = ()
-    gap: float = 1e6
-    """Score units per frame below the best for a label beyond the n-best list (the default: none)."""
-    floor: float = 0.0
-
-    def check(self, labels: tuple[str, ...]) -> None:
-        if not (self.temperature > 0 and math.isfinite(self.temperature)):
-            raise SphinxError(f"calibration: temperature {self.temperature!r} must be a positive number")
-        if self.bias and len(self.bias) != len(labels):
-            raise SphinxError(f"calibration: {len(self.bias)} biases for {len(labels)} labels {list(labels)}")
-        if not (self.gap >= 0 and math.isfinite(self.gap)) or not 0.0 <= self.floor < 1.0:
-            raise SphinxError(f"calibration: gap {self.gap!r} must be >= 0 and floor {self.floor!r} in [0, 1)")
-
-    def logits(self, scores: np.ndarray, frames: np.ndarray | int) -> np.ndarray:
-        """``z`` (n, K) for score rows ``scores`` (n, K) of utterances of ``frames`` frames."""
-        s = np.atleast_2d(np.asarray(scores, dtype=float))
-        f = np.maximum(np.asarray(frames, dtype=float).reshape(-1, 1), 1.0)
-        top = s.max(axis=1, keepdims=True)
-        top = np.where(np.isfinite(top), top, 0.0)
-        z = np.where(np.isfinite(s), (s - top) / (self.temperature * f), -self.gap / self.temperature)
-        return z + (np.asarray(self.bias) if self.bias else 0.0)
-
-    def distribution(self, scores: np.ndarray, frames: np.ndarray | int) -> np.ndarray:
-        """``P`` (n, K), rows summing to 1."""
-        z = self.logits(scores, frames)
-        z = z - z.max(axis=1, keepdims=True)
-        p = np.exp(z)
-        p /= p.sum(axis=1, keepdims=True)
-        return (1.0 - self.floor) * p + self.floor / p.shape[1]
-
-
-@dataclass(frozen=True)
-class CalibrationTable:
-    """One :class:`Calibration` per SNR (dB, increasing), fitted on utterances heard at that SNR;
-    between two SNRs each parameter is interpolated linearly (the temperature and the gap in
-    log, the floor in logit), outside the range the nearest entry holds.
-
-    The SNR is the one the robot expects (:meth:`sim.speech_audio.Acoustics.snr_db` of the
-    person's distance, which the robot tracks, and the ambient noise level, which it measures
-    between utterances; not the speaker's own vocal effort, which it cannot know): a decoder's
-    scores alone cannot tell words drowned in babble from babble, and how often words are
-    drowned depends on the SNR."""
-
-    snr_db: tuple[float, ...]
-    entries: tuple[Calibration, ...]
-    fitted: str = ""
-
-    def check(self, labels: tuple[str, ...]) -> None:
-        if not self.entries or len(self.snr_db) != len(self.entries):
-            raise SphinxError(f"calibration: {len(self.snr_db)} SNRs for {len(self.entries)} entries, "
-                              "expected one or more, as many of each")
-        if any(b <= a for a, b in zip(self.snr_db, self.snr_db[1:])) or not all(map(math.isfinite, self.snr_db)):
-            raise SphinxError(f"calibration: SNRs {list(self.snr_db)} must be finite and increasing")
-        for c in self.entries:
-            c.check(labels)
-
-    def at(self, snr_db: float) -> Calibration:
-        """The calibration for an expected SNR of ``snr_db``."""
-        r = self.snr_db
-        if len(r) == 1 or snr_db <= r[0]:
-            return self.entries[0]
-        if snr_db >= r[-1]:
-            return self.entries[-1]
-        j = int(np.searchsorted(r, snr_db))
-        w = (snr_db - r[j - 1]) / (r[j] - r[j - 1])
-        a, b = self.entries[j - 1], self.entries[j]
-
-        def lin(x: float, y: float) -> float:
-            return (1 - w) * x + w * y
-
-        def logit(p: float) -> float:
-            p = min(max(p, 1e-12), 1 - 1e-12)
-            return math.log(p / (1 - p))
-
-        bias = tuple(lin(x, y) for x, y in zip(a.bias or (0.0,) * len(b.bias), b.bias or (0.0,) * len(a.bias)))
-        return Calibration(temperature=math.exp(lin(math.log(a.temperature), math.log(b.temperature))),
-                           gap=math.exp(lin(math.log(max(a.gap, 1e-12)), math.log(max(b.gap, 1e-12)))),
-                           floor=1.0 / (1.0 + math.exp(-lin(logit(a.floor), logit(b.floor)))), bias=bias)
-
-    def distribution(self, scores: np.ndarray, frames: np.ndarray | int, snr_db: float) -> np.ndarray:
-        return self.at(snr_db).distribution(scores, frames)
-
-
-NAT = 1024 * math.log(LOG_BASE)
-"""Nats per score unit (PocketSphinx's log base and its 2^10 acoustic shift)."""
-
-
-def raw_distribution(scores: np.ndarray) -> np.ndarray:
-    """The decoder's own scores normalised, ``P(l) ∝ exp(NAT s_l)`` (0 beyond the n-best list):
-    what a recogniser that trusted PocketSphinx's likelihoods would report."""
-    s = np.atleast_2d(np.asarray(scores, dtype=float))
-    top = s.max(axis=1, keepdims=True)
-    p = np.where(np.isfinite(s), np.exp(NAT * (s - np.where(np.isfinite(top), top, 0.0))), 0.0)
-    empty = p.sum(axis=1) == 0
-    p[empty] = 1.0
-    return p / p.sum(axis=1, keepdims=True)
-
-
-FIT_BOUNDS = {"log_temperature": (math.log(1e-3), math.log(1e4)), "log_gap": (math.log(1e-3), math.log(1e4)),
-              "logit_floor": (-14.0, 4.0), "bias": (-10.0, 10.0)}
-"""Bounds of the fitted parameters (so a degenerate fit, at an SNR where nothing is heard, stays finite)."""
-
-BIAS_PRIOR = 0.01
-"""Weight of the ridge term ``BIAS_PRIOR sum_l b_l^2`` added to the mean negative log-likelihood."""
-
-
-def fit_calibration(scores: np.ndarray, frames: np.ndarray, true: np.ndarray) -> Calibration:
-    """Maximum-likelihood ``T``, ``b`` (``b`` of the first label fixed at 0), ``g`` and ``eps``:
-
-        minimise  -(1/n) sum_n log P_n(true_n) + BIAS_PRIOR sum_l b_l^2
-
-    over held-out utterances, by L-BFGS-B on ``log T``, ``log g``, ``logit eps`` and ``b`` within
-    :data:`FIT_BOUNDS`, from a few starting temperatures (the best optimum kept)."""
-    s = np.asarray(scores, dtype=float)
-    f = np.asarray(frames, dtype=float)
-    t = np.asarray(true, dtype=int)
-    n, K = s.shape
-    if len(f) != n or len(t) != n or n == 0:
-        raise SphinxError(f"fit: {n} score rows, {len(f)} frame counts and {len(t)} labels: expected equal, > 0")
-
-    def unpack(x: np.ndarray) -> Calibration:
-        return Calibration(temperature=float(np.exp(x[0])), gap=float(np.exp(x[1])),
-                           floor=float(1.0 / (1.0 + np.exp(-x[2]))), bias=(0.0, *map(float, x[3:])))
-
-    def objective(x: np.ndarray) -> float:
-        p = unpack(x).distribution(s, f)[np.arange(n), t]
-        return float(-np.log(np.maximum(p, 1e-300)).mean() + BIAS_PRIOR * np.sum(x[3:] ** 2))
-
-    b = FIT_BOUNDS
-    bounds = [b["log_temperature"], b["log_gap"], b["logit_floor"]] + [b["bias"]] * (K - 1)
-    best = None
-    for t0 in (0.1, 3.0, 30.0):
-        x0 = np.array([math.log(t0), math.log(5.0 * t0), -4.0] + [0.0] * (K - 1))
-        r = minimize(objective, x0, method="L-BFGS-B", bounds=bounds)
-        if best is None or r.fun < best.fun:
-            best = r
-    return unpack(best.x)
-
-
-@dataclass(frozen=True)
 class SphinxConfig:
     """Everything the backend needs: vocabulary, acoustics, voices, calibration, n-best depth."""
 
     vocabulary: Vocabulary
     acoustics: Acoustics = Acoustics()
     voices: Voices = Voices()
-    calibration: CalibrationTable = CalibrationTable((0.0,), (Calibration(),))
+    calibration: CalibrationTable | None = None
+    """None: not fitted yet (the node refuses to start; benchmarks/speech_calibration.py fits it)."""
     n_best: int = 100
 
 
@@ -329,6 +168,7 @@ class SphinxDecoder:
     def decode(self, audio: np.ndarray) -> Decoded:
         """Decode one utterance (float samples at 16 kHz); never raises on what it hears."""
         d = self._decoder
+        d.reinit_feat()  # each utterance on its own: no noise or cepstral-mean estimate carried over
         d.start_utt()
         d.process_raw(to_pcm16(audio), full_utt=True)
         d.end_utt()
@@ -352,19 +192,15 @@ TABLE = "speech_sphinx"
 """The kb table of this backend (``kb/{scenario}/speech_sphinx.toml``)."""
 
 
-def config_for(scenario) -> SphinxConfig:
+def config_for(scenario, require_calibration: bool = True) -> SphinxConfig:
     """The backend of ``scenario``'s ``[speech_sphinx]`` table: ``phrases`` (required), ``n_best``,
-    ``acoustics``, ``voices`` and ``calibration`` (each optional: the defaults of
-    :class:`~sim.speech_audio.Acoustics`, :class:`~sim.speech_audio.Voices` and the raw
-    :class:`Calibration`). The labels are the kb's speech source categories. Errors are
-    :class:`~layers.kb.KbError` naming the file and key."""
-    import dataclasses
-
+    ``acoustics`` and ``voices`` (optional: the defaults of :class:`~sim.speech_audio.Acoustics`
+    and :class:`~sim.speech_audio.Voices`) and ``calibration`` (required unless
+    ``require_calibration`` is False, as for fitting one). The labels are the kb's speech source
+    categories. Errors are :class:`~layers.kb.KbError` naming the file and key."""
     from layers.kb import KbError
-    from layers.kb.errors import suggest
 
-    path = scenario.files.get(TABLE) if scenario.files else None
-    path = path or scenario.root
+    path = (scenario.files.get(TABLE) if scenario.files else None) or scenario.root
     table = scenario.reserved.get(TABLE)
     if table is None:
         raise KbError(path, (TABLE,), f"scenario '{scenario.name}' has no [{TABLE}] table: the sphinx speech "
@@ -373,96 +209,110 @@ def config_for(scenario) -> SphinxConfig:
         labels = tuple(scenario.source("speech").categories)
     except KeyError as e:
         raise KbError(scenario.files.get("sources", path), ("sources", "speech"), str(e).strip("'\"")) from None
-    allowed = ("phrases", "n_best", "acoustics", "voices", "calibration")
+    _known(path, (TABLE,), table, ("phrases", "n_best", "acoustics", "voices", "calibration"))
+    cal = _calibration(path, table.get("calibration", {}), labels)
+    if cal is None and require_calibration:
+        raise KbError(path, (TABLE, "calibration"), "no [[speech_sphinx.calibration.snr]] entries: fit them with "
+                      "python benchmarks/speech_calibration.py --write-kb")
+    n_best = table.get("n_best", 100)
+    if isinstance(n_best, bool) or not isinstance(n_best, int) or n_best < 1:
+        raise KbError(path, (TABLE, "n_best"), f"{n_best!r} is not an integer >= 1")
+    return SphinxConfig(vocabulary=_vocabulary(path, table.get("phrases"), labels),
+                        acoustics=_record(path, (TABLE, "acoustics"), table.get("acoustics", {}), Acoustics),
+                        voices=_record(path, (TABLE, "voices"), table.get("voices", {}), Voices),
+                        calibration=cal, n_best=n_best)
+
+
+def _known(path, key: tuple, table: object, allowed) -> dict:
+    from layers.kb import KbError
+    from layers.kb.errors import suggest
+
+    if not isinstance(table, dict):
+        raise KbError(path, key, f"expected a table, got {type(table).__name__}")
     for k in table:
         if k not in allowed:
-            raise KbError(path, (TABLE, k), f"unknown key '{k}'{suggest(k, allowed)}; expected one of {list(allowed)}")
+            raise KbError(path, (*key, k), f"unknown key '{k}'{suggest(k, allowed)}; expected one of {list(allowed)}")
+    return table
 
-    def sub(name: str, cls, convert) -> object:
-        given = table.get(name, {})
-        if not isinstance(given, dict):
-            raise KbError(path, (TABLE, name), f"expected a table, got {type(given).__name__}")
-        names = [f.name for f in dataclasses.fields(cls)]
-        kw = {}
-        for k, v in given.items():
-            if k not in names:
-                raise KbError(path, (TABLE, name, k), f"unknown key '{k}'{suggest(k, names)}; expected one of {names}")
-            try:
-                kw[k] = convert(k, v)
-            except (TypeError, ValueError) as e:
-                raise KbError(path, (TABLE, name, k), f"{v!r}: {e}") from None
+
+def _value(v: object) -> object:
+    """A TOML number, string or list (as a tuple) for a dataclass field."""
+    if isinstance(v, list):
+        return tuple(v)
+    if isinstance(v, bool) or not isinstance(v, (int, float, str)):
+        raise ValueError("expected a number, a string or a list")
+    return v
+
+
+def _record(path, key: tuple, table: object, cls, convert=lambda k, v: _value(v)):
+    """``cls(**table)``, each key a field of ``cls``; errors name the key."""
+    import dataclasses
+
+    from layers.kb import KbError
+
+    _known(path, key, table, [f.name for f in dataclasses.fields(cls)])
+    kw = {}
+    for k, v in table.items():
         try:
-            return cls(**kw)
+            kw[k] = convert(k, v)
         except (TypeError, ValueError) as e:
-            raise KbError(path, (TABLE, name), str(e)) from None
+            raise KbError(path, (*key, k), f"{v!r}: {e}") from None
+    try:
+        return cls(**kw)
+    except (TypeError, ValueError) as e:
+        raise KbError(path, key, str(e)) from None
 
-    def plain(k, v):
-        if isinstance(v, list):
-            return tuple(v)
-        if isinstance(v, bool) or not isinstance(v, (int, float, str)):
-            raise ValueError("expected a number, a string or a list")
-        return v
 
-    phrases = table.get("phrases")
+def _vocabulary(path, phrases: object, labels: tuple[str, ...]) -> Vocabulary:
+    from layers.kb import KbError
+
     if not isinstance(phrases, dict):
         raise KbError(path, (TABLE, "phrases"), "expected a table {label = [phrases]} for every spoken label")
     for k, v in phrases.items():
         if not isinstance(v, list) or not all(isinstance(p, str) for p in v):
             raise KbError(path, (TABLE, "phrases", k), f"expected a list of phrases (strings), got {v!r}")
     try:
-        vocab = Vocabulary(labels, {k: tuple(v) for k, v in phrases.items()})
+        return Vocabulary(labels, {k: tuple(v) for k, v in phrases.items()})
     except SphinxError as e:
         raise KbError(path, (TABLE, "phrases"), str(e).removeprefix("vocabulary: ")) from None
 
-    def entry(k, v):
-        if k == "bias":
-            if not isinstance(v, dict):
-                raise ValueError("expected a table {label = bias}")
-            for label in v:
-                if label not in labels:
-                    raise ValueError(f"'{label}' is not a speech label{suggest(label, labels)}")
-            return tuple(float(v.get(label, 0.0)) for label in labels)
-        return float(plain(k, v))
 
-    given = table.get("calibration", {})
-    if not isinstance(given, dict):
-        raise KbError(path, (TABLE, "calibration"), f"expected a table, got {type(given).__name__}")
-    for k in given:
-        if k not in ("fitted", "snr"):
-            raise KbError(path, (TABLE, "calibration", k), f"unknown key '{k}'{suggest(k, ['fitted', 'snr'])}; "
-                          "expected 'fitted' (how) and [[speech_sphinx.calibration.snr]] entries")
+def _calibration(path, given: object, labels: tuple[str, ...]) -> CalibrationTable | None:
+    """``[speech_sphinx.calibration]``: ``fitted`` and one ``[[...snr]]`` table per SNR (None if none)."""
+    from layers.kb import KbError
+    from layers.kb.errors import suggest
+
+    key = (TABLE, "calibration")
+    _known(path, key, given, ("fitted", "snr"))
     rows = given.get("snr", [])
     if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
-        raise KbError(path, (TABLE, "calibration", "snr"), "expected an array of tables [[speech_sphinx.calibration.snr]]")
-    names = [f.name for f in dataclasses.fields(Calibration)]
+        raise KbError(path, (*key, "snr"), "expected an array of tables [[speech_sphinx.calibration.snr]]")
+    if not rows:
+        return None
+
+    def per_label(k, v):
+        if k not in ("bias",):
+            return float(_value(v))
+        if not isinstance(v, dict):
+            raise ValueError("expected a table {label = number}")
+        for label in v:
+            if label not in labels:
+                raise ValueError(f"'{label}' is not a speech label{suggest(label, labels)}")
+        return tuple(float(v.get(label, 0.0)) for label in labels)
+
     snrs, entries = [], []
     for i, row in enumerate(rows):
         if "snr_db" not in row:
-            raise KbError(path, (TABLE, "calibration", "snr", i), "no snr_db: the SNR this entry was fitted at")
-        kw = {}
-        for k, v in row.items():
-            if k == "snr_db":
-                continue
-            if k not in names:
-                raise KbError(path, (TABLE, "calibration", "snr", i, k), f"unknown key '{k}'{suggest(k, names)}; "
-                              f"expected snr_db and {names}")
-            try:
-                kw[k] = entry(k, v)
-            except (TypeError, ValueError) as e:
-                raise KbError(path, (TABLE, "calibration", "snr", i, k), f"{v!r}: {e}") from None
+            raise KbError(path, (*key, "snr", i), "no snr_db: the SNR this entry was fitted at")
         try:
-            snrs.append(float(plain("snr_db", row["snr_db"])))
-        except ValueError as e:
-            raise KbError(path, (TABLE, "calibration", "snr", i, "snr_db"), str(e)) from None
-        entries.append(Calibration(**kw))
-    cal = CalibrationTable(tuple(snrs), tuple(entries), str(given.get("fitted", ""))) if rows else \
-        SphinxConfig.__dataclass_fields__["calibration"].default
+            snrs.append(float(_value(row["snr_db"])))
+        except (TypeError, ValueError) as e:
+            raise KbError(path, (*key, "snr", i, "snr_db"), str(e)) from None
+        entries.append(_record(path, (*key, "snr", i), {k: v for k, v in row.items() if k != "snr_db"},
+                               Calibration, per_label))
+    table = CalibrationTable(tuple(snrs), tuple(entries), str(given.get("fitted", "")))
     try:
-        cal.check(labels)
-    except SphinxError as e:
-        raise KbError(path, (TABLE, "calibration"), str(e).removeprefix("calibration: ")) from None
-    n_best = table.get("n_best", 100)
-    if isinstance(n_best, bool) or not isinstance(n_best, int) or n_best < 1:
-        raise KbError(path, (TABLE, "n_best"), f"{n_best!r} is not an integer >= 1")
-    return SphinxConfig(vocabulary=vocab, acoustics=sub("acoustics", Acoustics, plain),
-                        voices=sub("voices", Voices, plain), calibration=cal, n_best=n_best)
+        table.check(labels)
+    except CalibrationError as e:
+        raise KbError(path, key, str(e).removeprefix("calibration: ")) from None
+    return table

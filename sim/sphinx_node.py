@@ -78,6 +78,13 @@ class SphinxListener:
         self.synth = synth or Espeak()
         self.decoder = decoder or SphinxDecoder(config.vocabulary, n_best=config.n_best)
         self._voices: dict[int, Voice] = {}
+        self._silence = config.vocabulary.labels.index(SILENCE)
+
+    @property
+    def calibration(self):
+        if self.config.calibration is None:
+            raise SphinxError("sphinx: the kb has no calibration (python benchmarks/speech_calibration.py --write-kb)")
+        return self.config.calibration
 
     @classmethod
     def factory(cls, config: SphinxConfig, seed: int):
@@ -120,7 +127,7 @@ class SphinxListener:
         acoustics = self.config.acoustics
         decoded = self.decoder.decode(self.audio(label, voice, acoustics.snr_db(distance_m, noise, voice.gain_db)))
         expected = acoustics.snr_db(distance_m, noise)  # what the robot can know: not the voice's effort
-        return self.nbest(self.config.calibration.distribution(decoded.scores, decoded.frames, expected)[0])
+        return self.nbest(self.calibration.distribution(decoded.scores, decoded.frames, expected, self._silence)[0])
 
     def heard_nothing(self, distance_m: float, noise: float) -> dict[str, float]:
         """The report of a period without an utterance: the calibrated distribution, at the
@@ -129,7 +136,7 @@ class SphinxListener:
         labels = self.config.vocabulary.labels
         scores = np.where(np.array(labels) == SILENCE, 0.0, -np.inf)
         expected = self.config.acoustics.snr_db(distance_m, noise)
-        return self.nbest(self.config.calibration.distribution(scores, 1, expected)[0])
+        return self.nbest(self.calibration.distribution(scores, 1, expected, self._silence)[0])
 
     def nbest(self, p: np.ndarray) -> dict[str, float]:
         labels = self.config.vocabulary.labels

@@ -4,7 +4,7 @@ import ast
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[2]
-PURE = ("layout", "localization", "recognizer", "ambient", "forcetorque", "people", "speech_audio", "sphinx")
+PURE = ("layout", "localization", "recognizer", "ambient", "forcetorque", "people", "speech_audio", "speech_calibration", "sphinx")
 
 
 def imported(path: Path) -> set[str]:
