@@ -277,7 +277,7 @@ def speech_node(seed: int, backend: str = "calibrated", scenario=None, n_best: i
     from sim.sphinx_node import SphinxListener
 
     config = config_for(scenario if scenario is not None else load_scenario("waiter"))
-    listener = SphinxListener.factory(config, seed)  # fails here, at start, without pocketsphinx or espeak-ng
+    listener = SphinxListener.factory(config, seed, n_best)  # fails here, at start, without pocketsphinx or espeak-ng
     return SpeechNode(seed, speech_recognizer(n_best), listener=listener)
 
 

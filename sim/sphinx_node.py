@@ -71,7 +71,9 @@ class SphinxListener:
     """The person's words as audio, decoded: one ``hear`` per utterance (module docstring)."""
 
     def __init__(self, config: SphinxConfig, seed: int, rng: np.random.Generator,
-                 decoder: SphinxDecoder | None = None, synth: Espeak | None = None) -> None:
+                 decoder: SphinxDecoder | None = None, synth: Espeak | None = None,
+                 keep: int | None = None) -> None:
+        self.keep = keep
         self.config = config
         self.seed = int(seed)
         self.rng = rng
@@ -87,11 +89,12 @@ class SphinxListener:
         return self.config.calibration
 
     @classmethod
-    def factory(cls, config: SphinxConfig, seed: int):
+    def factory(cls, config: SphinxConfig, seed: int, keep: int | None = None):
         """``rng -> SphinxListener`` with the decoder and synthesiser built now (so a missing
-        pocketsphinx or espeak-ng is reported when the process starts)."""
+        pocketsphinx or espeak-ng is reported when the process starts); ``keep``: report the
+        ``keep`` most likely labels only (renormalised; ``--n-best``)."""
         decoder, synth = SphinxDecoder(config.vocabulary, n_best=config.n_best), Espeak()
-        return lambda rng: cls(config, seed, rng, decoder, synth)
+        return lambda rng: cls(config, seed, rng, decoder, synth, keep)
 
     def voice(self, episode: int) -> Voice:
         """The voice of the person of ``episode``: drawn from (seed, VOICE_STREAM, episode)."""
@@ -139,6 +142,8 @@ class SphinxListener:
         return self.nbest(self.calibration.distribution(scores, 1, expected, self._silence)[0])
 
     def nbest(self, p: np.ndarray) -> dict[str, float]:
+        """Labels by decreasing probability (the first ``keep``, renormalised)."""
         labels = self.config.vocabulary.labels
-        order = np.argsort(-p, kind="stable")
-        return {labels[i]: float(p[i]) for i in order}
+        order = np.argsort(-p, kind="stable")[: self.keep]
+        total = float(p[order].sum())
+        return {labels[i]: float(p[i]) / total for i in order}
