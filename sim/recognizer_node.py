@@ -41,12 +41,12 @@ when the node is built (:func:`sim.scenario.check_vocabulary`).
 from __future__ import annotations
 
 import argparse
-import difflib
 import logging
 from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from layers.suggest import suggest
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (SILENCE, Activity, Speech, TruthGesture, TruthIntent, TruthRobotPose,
                                        TruthUtterance)
@@ -54,6 +54,7 @@ from layers.transport.node import Node
 from sim.recognizer import (CalibratedRecognizer, RecognizerError, activity_features, activity_recognizer,
                             speech_features, speech_recognizer)
 from sim.sphinx import SphinxError
+from sim.streams import rng_for
 
 if TYPE_CHECKING:
     from sim.sphinx_node import SphinxListener
@@ -63,22 +64,13 @@ log = logging.getLogger(__name__)
 ABSENT = "absent"
 """``sim/truth/intent`` while nobody is there (:mod:`sim.node`)."""
 
-SPEECH_STREAM = 1
-ACTIVITY_STREAM = 2
-"""Second word of each recogniser's seed, so speech and activity draw independent numbers."""
-
 DEFAULT_DISTANCE_M = 1.3
 DEFAULT_NOISE = 0.3
 """Conditions assumed for the 'heard nothing' report before the first truth utterance."""
 
 
-def rng_for(seed: int, stream: int) -> np.random.Generator:
-    """The generator of recogniser ``stream`` for run seed ``seed``."""
-    return np.random.default_rng((int(seed), stream))
-
-
 class _Recognizing(Node):
-    def __init__(self, recognizer: CalibratedRecognizer, seed: int, stream: int) -> None:
+    def __init__(self, recognizer: CalibratedRecognizer, seed: int, stream: str) -> None:
         self.recognizer = recognizer
         self.rng = rng_for(seed, stream)
         self.bus: Bus | None = None
@@ -112,7 +104,7 @@ class SpeechNode(_Recognizing):
         rec = recognizer or speech_recognizer()
         if SILENCE not in rec.labels:
             raise RecognizerError(f"speech node: the recogniser's labels {list(rec.labels)} lack '{SILENCE}'")
-        super().__init__(rec, seed, SPEECH_STREAM)
+        super().__init__(rec, seed, "speech")
         self.listener = listener(self.rng) if listener is not None else None
         self._silence = rec.index(SILENCE)
         self._pending: list[TruthUtterance] = []
@@ -130,8 +122,8 @@ class SpeechNode(_Recognizing):
 
     def _on_intent(self, msg: TruthIntent) -> None:
         present = msg.intent != ABSENT
-        if present and not self._present:
-            self.episode += 1
+        if present and not self._present:  # the simulator numbers its people; else count arrivals
+            self.episode = msg.person if msg.person > 0 else self.episode + 1
         self._present = present
 
     def _on_utterance(self, u: TruthUtterance) -> None:
@@ -184,7 +176,7 @@ class ActivityNode(_Recognizing):
     name = "activity"
 
     def __init__(self, seed: int = 0, recognizer: CalibratedRecognizer | None = None) -> None:
-        super().__init__(recognizer or activity_recognizer(), seed, ACTIVITY_STREAM)
+        super().__init__(recognizer or activity_recognizer(), seed, "activity")
         self._pending: list[TruthGesture] = []
         self._last_tick_ns = -1
 
@@ -234,6 +226,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
              help="kb scenario (name or directory) whose vocabulary must match the recogniser's (default %(default)s)")
     add_flag(parser, "--seed", type=int, default=0, help="seed of the recogniser's random numbers (default %(default)s)")
+    add_flag(parser, "--world", default=None, metavar="NAME",
+             help="the scenario's world variant, whose recogniser accuracy is used (default: its default)")
     add_flag(parser, "--n-best", type=int, default=None, metavar="K",
              help="keep the K most likely labels (default: all, the exact posterior)")
 
@@ -248,47 +242,55 @@ def add_speech_arguments(parser: argparse.ArgumentParser) -> None:
     (``--speech-backend`` too, the name ``layers launch`` passes on)."""
     add_arguments(parser)
     parser.add_argument("--backend", "--speech-backend", dest="backend", choices=BACKENDS, default="calibrated",
-             help="calibrated: the generative model (default); sphinx: PocketSphinx decodes synthesised "
-                  "speech in cafeteria noise (pip install '.[asr]', apt-get install espeak-ng)")
+                        help="calibrated: the generative model (default); sphinx: PocketSphinx decodes synthesised "
+                             "speech in cafeteria noise (pip install '.[asr]', apt-get install espeak-ng)")
 
 
-def _check(args: argparse.Namespace):
+def _scenario(args: argparse.Namespace):
+    """The scenario of ``--scenario``, its vocabulary checked against the recognisers'."""
     from sim.node import load_scenario
     from sim.scenario import check_vocabulary
 
-    if getattr(args, "scenario", None):
-        scenario = load_scenario(args.scenario)
-        check_vocabulary(scenario)
-        return scenario
-    return None
+    scenario = load_scenario(getattr(args, "scenario", None) or "waiter")
+    check_vocabulary(scenario)
+    return scenario
 
 
-def speech_node(seed: int, backend: str = "calibrated", scenario=None, n_best: int | None = None) -> SpeechNode:
-    """The ``speech`` node of ``backend`` (:data:`BACKENDS`); ``sphinx`` reads its phrases,
-    acoustics and calibration from ``scenario``'s ``[speech_sphinx]`` (default: the waiter's)."""
+def _world(args: argparse.Namespace, scenario=None):
+    """The world of ``--scenario`` / ``--world``."""
+    from sim.worlds import world_for
+
+    return world_for(scenario if scenario is not None else _scenario(args), getattr(args, "world", None))
+
+
+def speech_node(seed: int, backend: str = "calibrated", scenario=None, n_best: int | None = None,
+                accuracy=None) -> SpeechNode:
+    """The ``speech`` node of ``backend`` (:data:`BACKENDS`): the calibrated model with the world's
+    ``accuracy`` (default: the simulator's), or ``sphinx``, which reads its phrases, acoustics and
+    calibration from ``scenario``'s ``[speech_sphinx]`` (default: the waiter's)."""
     if backend not in BACKENDS:
-        close = difflib.get_close_matches(backend, BACKENDS, n=1)
-        raise RecognizerError(f"speech: unknown backend '{backend}'" + (f"; did you mean '{close[0]}'?" if close
-                              else "") + f" (backends: {', '.join(BACKENDS)})")
+        raise RecognizerError(f"speech: unknown backend '{backend}'{suggest(backend, BACKENDS)} "
+                              f"(backends: {', '.join(BACKENDS)})")
     if backend == "calibrated":
-        return SpeechNode(seed, speech_recognizer(n_best))
+        return SpeechNode(seed, speech_recognizer(n_best, accuracy))
     from sim.node import load_scenario
     from sim.sphinx import config_for
     from sim.sphinx_node import SphinxListener
 
     config = config_for(scenario if scenario is not None else load_scenario("waiter"))
     listener = SphinxListener.factory(config, seed, n_best)  # fails here, at start, without pocketsphinx or espeak-ng
-    return SpeechNode(seed, speech_recognizer(n_best), listener=listener)
+    return SpeechNode(seed, speech_recognizer(n_best, accuracy), listener=listener)
 
 
 def make_speech_node(args: argparse.Namespace) -> SpeechNode:
     """``layers run speech``: example ``layers run speech --scenario waiter --seed 3 --backend sphinx``."""
-    scenario = _check(args)
+    scenario = _scenario(args)
     return speech_node(getattr(args, "seed", 0) or 0, getattr(args, "backend", None) or "calibrated",
-                       scenario, getattr(args, "n_best", None))
+                       scenario, getattr(args, "n_best", None), _world(args, scenario).speech)
 
 
 def make_activity_node(args: argparse.Namespace) -> ActivityNode:
     """``layers run activity``: example ``layers run activity --scenario waiter --seed 3``."""
-    _check(args)
-    return ActivityNode(getattr(args, "seed", 0) or 0, activity_recognizer(getattr(args, "n_best", None)))
+    world = _world(args)
+    return ActivityNode(getattr(args, "seed", 0) or 0,
+                        activity_recognizer(getattr(args, "n_best", None), world.activity))

@@ -28,7 +28,6 @@ whatever came before; it reads no file but its model at start, and decodes from 
 
 from __future__ import annotations
 
-import difflib
 import logging
 import math
 from dataclasses import dataclass, field
@@ -36,6 +35,7 @@ from typing import Iterable
 
 import numpy as np
 
+from layers.suggest import suggest
 from layers.transport.messages import SILENCE
 from sim.speech_audio import RATE_HZ, Acoustics, Voices, to_pcm16
 from sim.speech_calibration import LOG_BASE, Calibration, CalibrationError, CalibrationTable
@@ -63,10 +63,9 @@ class Vocabulary:
             raise SphinxError(f"vocabulary: labels {list(self.labels)} lack '{SILENCE}'")
         for label in self.phrases:
             if label not in self.labels or label == SILENCE:
-                hint = difflib.get_close_matches(label, self.labels, n=1)
+                spoken = [x for x in self.labels if x != SILENCE]
                 raise SphinxError(f"vocabulary: phrases for '{label}', which is not a spoken label"
-                                  + (f"; did you mean '{hint[0]}'?" if hint else "")
-                                  + f" (labels: {[x for x in self.labels if x != SILENCE]})")
+                                  f"{suggest(label, spoken)} (labels: {spoken})")
         seen: dict[str, str] = {}
         for label in self.labels:
             if label == SILENCE:
@@ -225,7 +224,6 @@ def config_for(scenario, require_calibration: bool = True) -> SphinxConfig:
 
 def _known(path, key: tuple, table: object, allowed) -> dict:
     from layers.kb import KbError
-    from layers.kb.errors import suggest
 
     if not isinstance(table, dict):
         raise KbError(path, key, f"expected a table, got {type(table).__name__}")
@@ -280,7 +278,6 @@ def _vocabulary(path, phrases: object, labels: tuple[str, ...]) -> Vocabulary:
 def _calibration(path, given: object, labels: tuple[str, ...]) -> CalibrationTable | None:
     """``[speech_sphinx.calibration]``: ``fitted`` and one ``[[...snr]]`` table per SNR (None if none)."""
     from layers.kb import KbError
-    from layers.kb.errors import suggest
 
     key = (TABLE, "calibration")
     _known(path, key, given, ("fitted", "snr"))

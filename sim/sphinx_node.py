@@ -4,9 +4,9 @@
 utterance the simulator reports (``sim/truth/utterance``: the label, the distance to the robot
 and the ambient noise level):
 
-1. the person's voice: one per person, drawn from the run seed and the person's episode (the
-   count of arrivals seen on ``sim/truth/intent``), so the same person keeps one voice and the
-   same seed gives the same people (:meth:`SphinxListener.voice`);
+1. the person's voice: one per person, drawn from the run seed and the person's number (``person``
+   of ``sim/truth/intent``), so the same person keeps one voice and the same seed gives the same
+   people (:meth:`SphinxListener.voice`);
 2. the phrase: one of the label's phrases (:class:`sim.sphinx.Vocabulary`), drawn from the
    node's generator;
 3. the clean waveform: espeak-ng speaks the phrase in that voice (:class:`Espeak`, the only
@@ -33,11 +33,9 @@ import numpy as np
 from layers.transport.messages import SILENCE
 from sim.speech_audio import RATE_HZ, AudioError, Voice, mix, noise_only, read_wav, trim
 from sim.sphinx import Decoded, SphinxConfig, SphinxDecoder, SphinxError
+from sim.streams import rng_for
 
 log = logging.getLogger(__name__)
-
-VOICE_STREAM = 3
-"""Second word of the seed of each person's voice (1 and 2 are the recognisers' own streams)."""
 
 
 class Espeak:
@@ -97,9 +95,9 @@ class SphinxListener:
         return lambda rng: cls(config, seed, rng, decoder, synth, keep)
 
     def voice(self, episode: int) -> Voice:
-        """The voice of the person of ``episode``: drawn from (seed, VOICE_STREAM, episode)."""
+        """The voice of the person of ``episode``: drawn from the run's ``voices`` stream for that person."""
         if episode not in self._voices:
-            self._voices[episode] = self.config.voices.draw(np.random.default_rng((self.seed, VOICE_STREAM, episode)))
+            self._voices[episode] = self.config.voices.draw(rng_for(self.seed, "voices", episode))
         return self._voices[episode]
 
     def audio(self, label: str, voice: Voice, snr_db: float) -> np.ndarray:

@@ -19,6 +19,7 @@ table           required  contents
 ``hmm``         no        ``[hmm.NAME]``: dialogue / activity HMMs (eq. 5)
 ``hierarchy``   no        reserved (H-POMDP action hierarchy): kept raw, not interpreted yet
 ``programs``    no        reserved (Flexible Programs, another issue): kept raw, not interpreted
+``world``       no        reserved (the simulated world: people, recognisers; sim/worlds.py): kept raw
 ==============  ========  =============================================================
 
 ``speech_sphinx`` (optional) is reserved too: the PocketSphinx speech backend's phrases,
@@ -46,7 +47,8 @@ from typing import Mapping
 import numpy as np
 
 from layers.kb import pattern
-from layers.kb.errors import KbError, suggest
+from layers.kb.errors import KbError
+from layers.suggest import suggest
 from layers.kb.expression import ExpressionError, evaluate
 from layers.kb.rule import load_rules
 from layers.kb.scenario import (
@@ -58,9 +60,9 @@ log = logging.getLogger(__name__)
 
 TOLERANCE = 1e-6
 KNOWN = ("scenario", "features", "states", "coverage", "actions", "sources", "params", "rules",
-         "regions", "navigation", "hmm", "holding", "hierarchy", "programs", "speech_sphinx")
+         "regions", "navigation", "hmm", "holding", "hierarchy", "programs", "world", "speech_sphinx")
 REQUIRED = ("scenario", "features", "states", "actions", "sources", "rules")
-RESERVED = ("hierarchy", "programs", "speech_sphinx")
+RESERVED = ("hierarchy", "programs", "world", "speech_sphinx")
 
 
 def _read(path: Path) -> dict:
@@ -119,20 +121,6 @@ def _distribution(where: Where, value: object, names: tuple[str, ...], what: str
     if abs(row.sum() - 1.0) > TOLERANCE:
         raise where.error(f"probabilities sum to {row.sum():.9g}, expected 1")
     return row
-
-
-SHIPPED = Path(__file__).resolve().parents[2] / "kb"
-"""The scenarios that come with the project."""
-
-
-def find(name: Path | str) -> Path:
-    """A scenario directory by path (``kb/waiter``) or by name (``waiter``, among the shipped ones)."""
-    p = Path(name)
-    if p.is_dir():
-        return p
-    if "/" not in str(name) and (SHIPPED / str(name)).is_dir():
-        return SHIPPED / str(name)
-    raise KbError(p, None, "no such scenario directory (expected kb/NAME with the scenario's .toml files)")
 
 
 def load(root: Path | str) -> Scenario:

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import difflib
 import json
 import logging
 import os
@@ -11,6 +10,8 @@ import signal
 import sys
 import threading
 from pathlib import Path
+
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -158,9 +159,8 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
         from sim.recognizer_node import BACKENDS
 
         if args.speech_backend not in BACKENDS:
-            close = difflib.get_close_matches(args.speech_backend, BACKENDS, n=1)
             raise _cli_error(f"--speech-backend: unknown backend '{args.speech_backend}'"
-                             + (f"; did you mean '{close[0]}'?" if close else "") + f" (one of {', '.join(BACKENDS)})")
+                             f"{suggest(args.speech_backend, BACKENDS)} (one of {', '.join(BACKENDS)})")
     flags = {"--scenario": args.scenario, "--controller": args.controller, "--minutes": args.minutes,
              "--rate": args.rate, "--seed": args.seed, "--speech-backend": args.speech_backend}
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
@@ -290,8 +290,7 @@ def cmd_check(args: argparse.Namespace) -> int:
     args.scenario = args.scenario or run.get("scenario") or "waiter"
     args.controller = args.controller or run.get("controller") or "fpomdp"
     if args.controller not in filter_node.CONTROLLER_MODES:
-        close = difflib.get_close_matches(args.controller, list(filter_node.CONTROLLER_MODES), n=1)
-        hint = f"; did you mean '{close[0]}'?" if close else ""
+        hint = suggest(args.controller, filter_node.CONTROLLER_MODES)
         raise _cli_error(f"--check: unknown controller '{args.controller}'{hint} (expected one of "
                          f"{', '.join(filter_node.CONTROLLER_MODES)})")
     mode = args.filter_mode or filter_node.CONTROLLER_MODES[args.controller]
