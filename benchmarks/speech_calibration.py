@@ -28,14 +28,13 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from layers.kb import find, load  # noqa: E402
-from layers.transport.messages import SILENCE  # noqa: E402
-from sim.recognizer import expected_calibration_error  # noqa: E402
-from sim.speech_calibration import CalibrationTable, fit_calibration, raw_distribution  # noqa: E402
-from sim.sphinx import config_for  # noqa: E402
-from sim.sphinx_node import SphinxListener  # noqa: E402
+from layers.kb import find, load
+from layers.transport.messages import SILENCE
+from sim.recognizer import expected_calibration_error
+from sim.speech_calibration import CalibrationTable, fit_calibration, raw_distribution
+from sim.sphinx import config_for
+from sim.sphinx_node import SphinxListener
 
 KB_FILE = REPO / "kb" / "waiter" / "speech_sphinx.toml"
 MARKER = "# ---- calibration (written by benchmarks/speech_calibration.py --write-kb) ----"
@@ -90,7 +89,8 @@ def toml_table(table: CalibrationTable, labels: tuple[str, ...], results: list[s
     for snr, c in zip(table.snr_db, table.entries):
         bias = ", ".join(f"{label} = {b:.4f}" for label, b in zip(labels, c.bias))
         out += ["[[speech_sphinx.calibration.snr]]", f"snr_db = {snr:g}", f"slope_silence = {c.slope_silence:.6g}",
-                f"slope_word = {c.slope_word:.6g}", f"c_silence = {c.c_silence:.6g}", f"c_word = {c.c_word:.6g}",
+                f"curve_silence = {c.curve_silence:.6g}",
+                f"slope_word = {c.slope_word:.6g}", f"curve_word = {c.curve_word:.6g}", f"c_silence = {c.c_silence:.6g}", f"c_word = {c.c_word:.6g}",
                 f"c_alone = {c.c_alone:.6g}", f"temperature = {c.temperature:.6g}",
                 f"gap = {c.gap:.6g}", f"floor = {c.floor:.6g}", f"bias = {{ {bias} }}", ""]
     return "\n".join(out)

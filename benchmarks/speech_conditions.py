@@ -6,7 +6,7 @@ what the speech node decodes; each by a new person, so a new voice) go the node'
 the kb's calibration). Printed per cell, for the sphinx backend: the expected SNR, top-label
 accuracy, mean top confidence, mean probability of the truth and the share of rejections (top
 label silence); beside them, the calibrated model's (sim/recognizer.py, 20000 draws) accuracy,
-confidence and mean accuracy parameter q. Also the least-squares fit of the calibrated model's
+confidence and mean accuracy parameter q, with the world's accuracy numbers (kb/waiter/world.toml). Also the least-squares fit of the calibrated model's
 accuracy parameters (bias, distance and noise weights of ``Accuracy``) that would reproduce the
 measured accuracy: the numbers for a world whose simulated recogniser matches PocketSphinx.
 
@@ -24,13 +24,12 @@ import numpy as np
 from scipy.optimize import least_squares
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from layers.kb import find, load  # noqa: E402
-from sim.ambient import Ambient  # noqa: E402
-from sim.recognizer import speech_features, speech_recognizer  # noqa: E402
-from sim.sphinx import config_for  # noqa: E402
-from sim.sphinx_node import SphinxListener  # noqa: E402
+from layers.kb import find, load
+from sim.recognizer import speech_features, speech_recognizer
+from sim.sphinx import config_for
+from sim.sphinx_node import SphinxListener
+from sim.worlds import world_for
 
 DISTANCES = (1.0, 1.3, 2.0, 3.0, 4.0, 5.0)
 """From beside the person to the far table (the waiting spot is 1.3 m from the person, the
@@ -39,8 +38,9 @@ NOISES = (0.1, 0.3, 0.6)
 """A quiet cafeteria, the ambient process's mean (sim/ambient.py), a loud one."""
 
 
-def model_cell(distance: float, noise: float, rng: np.random.Generator, n: int = 20000) -> tuple[float, float, float]:
-    rec = speech_recognizer()
+def model_cell(accuracy, distance: float, noise: float, rng: np.random.Generator,
+               n: int = 20000) -> tuple[float, float, float]:
+    rec = speech_recognizer(None, accuracy)
     spoken = [i for i, x in enumerate(rec.labels) if x != "silence"]
     true = rng.choice(spoken, n)
     f = np.tile(speech_features(distance, noise), (n, 1))
@@ -53,9 +53,12 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--n", type=int, default=60, help="answers per cell (default %(default)s)")
     ap.add_argument("--seed", type=int, default=23)
+    ap.add_argument("--world", default=None, help="the world variant whose calibrated model is compared (default: its default)")
     ap.add_argument("--png", type=Path, default=REPO / "benchmarks" / "figures" / "speech_conditions.png")
     args = ap.parse_args()
-    config = config_for(load(find("waiter")))
+    scenario = load(find("waiter"))
+    config = config_for(scenario)
+    world = world_for(scenario, args.world)
     labels = config.vocabulary.labels
     spoken = [x for x in labels if x != "silence"]
     rng = np.random.default_rng(args.seed)
@@ -74,7 +77,7 @@ def main() -> int:
                 conf.append(heard[top])
                 ptrue.append(heard[true])
                 rej.append(top == "silence")
-            m = model_cell(d, noise, rng)
+            m = model_cell(world.speech, d, noise, rng)
             rows.append((d, noise, config.acoustics.snr_db(d, noise), np.mean(acc), np.mean(conf), np.mean(ptrue),
                          np.mean(rej), *m))
             print(f"  noise {noise:.1f} distance {d:.1f} m done", file=sys.stderr)
@@ -88,9 +91,9 @@ def main() -> int:
 
     # the classic POMDP's static accuracies (kb/waiter/model.toml) against sphinx's, with the
     # ambient noise drawn from the simulator's own process (sim/ambient.py, 30 s apart)
-    params = load(find("waiter")).params
-    amb, noise_rng = Ambient(), np.random.default_rng(args.seed + 1)
-    print(f"\nat the kb's places, ambient noise from sim/ambient.py ({args.n * 3} answers each):")
+    params = scenario.params
+    amb, noise_rng = world.ambient(), np.random.default_rng(args.seed + 1)
+    print(f"\nat the kb's places, ambient noise from the world's process, world '{world.name}' ({args.n * 3} answers each):")
     for name, ds, p in (("near (the waiting spot, 1.3 m)", (1.3,), params.get("p_hear_near")),
                         ("far (counter 3.9 m, table A 4.3 m, B 5.1 m)", (3.9, 4.3, 5.1), params.get("p_hear_far"))):
         right = []
@@ -104,7 +107,7 @@ def main() -> int:
         print(f"  {name:44s}: sphinx top label right {np.mean(right):.3f} (+-{np.std(right) / np.sqrt(len(right)):.3f}); "
               f"the kb's static p_hear: {p}")
 
-    acc0 = speech_recognizer().accuracy
+    acc0 = world.speech
     feats = R[:, :2]
 
     def residual(x):
@@ -113,9 +116,9 @@ def main() -> int:
 
     fit = least_squares(residual, [acc0.bias, *acc0.weights]).x
     print(f"\nthe calibrated model's accuracy q = {acc0.q_min} + {acc0.q_max - acc0.q_min:.2f} sigmoid(b + w_d d + w_n n):")
-    print(f"  today (sim/recognizer.py):    b = {acc0.bias:+.2f}, w_d = {acc0.weights[0]:+.2f} /m, "
+    print(f"  world '{world.name}' (kb/waiter/world.toml): b = {acc0.bias:+.2f}, w_d = {acc0.weights[0]:+.2f} /m, "
           f"w_n = {acc0.weights[1]:+.2f} (sigma {acc0.sigma})")
-    print(f"  matching sphinx's accuracy:   b = {fit[0]:+.2f}, w_d = {fit[1]:+.2f} /m, w_n = {fit[2]:+.2f} "
+    print(f"  matching sphinx's accuracy:             b = {fit[0]:+.2f}, w_d = {fit[1]:+.2f} /m, w_n = {fit[2]:+.2f} "
           f"(least squares on the {len(R)} cells, sigma 0; rms error {np.sqrt(np.mean(residual(fit) ** 2)):.3f})")
 
     import matplotlib

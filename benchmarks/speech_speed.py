@@ -22,14 +22,13 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
-from layers.kb import find, load  # noqa: E402
-from layers.transport.bus import MemoryBus  # noqa: E402
-from layers.transport.messages import TruthIntent, TruthRobotPose, TruthUtterance  # noqa: E402
-from sim.recognizer_node import speech_node  # noqa: E402
-from sim.sphinx import config_for  # noqa: E402
-from sim.sphinx_node import SphinxListener  # noqa: E402
+from layers.kb import find, load
+from layers.transport.bus import MemoryBus
+from layers.transport.messages import TruthIntent, TruthRobotPose, TruthUtterance
+from sim.recognizer_node import speech_node
+from sim.sphinx import config_for
+from sim.sphinx_node import SphinxListener
 
 TICK_NS = 50_000_000
 

@@ -5,10 +5,10 @@ list). Its likelihoods are far too sharp to be probabilities: normalised as they
 (:func:`raw_distribution`) they put almost all mass on the top hypothesis, right or wrong. With ``F`` frames, ``s* = max s_l`` and each label's margin
 per frame ``m_l = (s* - s_l) / F`` (``gap`` for a label beyond the list), the reported
 distribution is Platt scaling of the top label on the runner-up's margin ``m_2``, with its own
-slope and intercept for a garbage word and for a word on top (and an intercept for a label
-alone in the list), and a temperature ``T`` and biases ``b`` for the others::
+slope, curvature and intercept for a garbage word and for a word on top (and an intercept for a
+label alone in the list), and a temperature ``T`` and biases ``b`` for the others::
 
-    P(top) = sigmoid(a_k m_2 + c_k)
+    P(top) = sigmoid(c_k + a_k m_2 + q_k m_2^2)
     P(l)   = (1 - P(top)) softmax_{l != top}(-m_l / T + b_l)
     P     <- (1 - eps) P + eps / K
 
@@ -42,18 +42,24 @@ class CalibrationError(ValueError):
 class Calibration:
     """Platt scaling of the decoder's top label, a temperature for the others::
 
-        P(top) = sigmoid(a_k m_2 + c_k)          k: the top is silence or a word, and m_2 its margin
-        P(top) = sigmoid(c_alone)                when no other label is in the n-best list
+        P(top) = sigmoid(c_s + a_s m_2 + q_s m_2^2)   a garbage word on top, m_2 its margin
+        P(top) = sigmoid(c_w + a_w m_2 + q_w m_2^2)   a word on top
+        P(top) = sigmoid(c_alone)                     no other label in the n-best list
         P(l)   = (1 - P(top)) softmax_{l != top}(-m_l / T + b_l)     the others
         P     <- (1 - eps) P + eps / K
 
     with ``m_l = (s* - s_l) / F`` a label's score below the best, per frame (``gap`` for a label
-    beyond the n-best list), ``m_2`` the runner-up's. The slopes differ in sign: a word far
-    ahead of the others is likely right, while a garbage word far ahead of every word means
-    speech the grammar did not fit (a missed word) more often than silence."""
+    beyond the n-best list), ``m_2`` the runner-up's. A word far ahead of the others is likely
+    right; a garbage word is likely right only some way ahead (noise alone): close behind it
+    the words are nearly as good, and far ahead of every word it is babble-like speech that the
+    grammar did not fit, a missed word (measured: at 5 dB, silence is right 0.51 of the time at
+    margins below 7 per frame, 0.88 at 7-11, 0.05 above 19), hence the quadratic terms (a word's
+    accuracy too rises with its lead and falls again at the largest leads)."""
 
     slope_silence: float
+    curve_silence: float
     slope_word: float
+    curve_word: float
     c_silence: float
     c_word: float
     c_alone: float
@@ -63,7 +69,7 @@ class Calibration:
     floor: float = 0.0
 
     def check(self, labels: tuple[str, ...]) -> None:
-        values = (self.slope_silence, self.slope_word, self.c_silence, self.c_word, self.c_alone, *self.bias)
+        values = (self.slope_silence, self.curve_silence, self.slope_word, self.curve_word, self.c_silence, self.c_word, self.c_alone, *self.bias)
         if not all(math.isfinite(v) for v in values):
             raise CalibrationError(f"calibration: slopes, intercepts and biases must be finite, got {values}")
         if not (self.temperature > 0 and math.isfinite(self.temperature)):
@@ -88,8 +94,9 @@ class Calibration:
         m2 = np.partition(np.where(present, m, np.inf), 1, axis=1)[:, 1]
         alone = ~np.isfinite(m2)
         sil = top == silence
-        logit = np.where(sil, self.slope_silence, self.slope_word) * np.where(alone, 0.0, m2) \
-            + np.where(sil, self.c_silence, self.c_word)
+        x = np.where(alone, 0.0, m2)
+        logit = np.where(sil, self.c_silence + (self.slope_silence + self.curve_silence * x) * x,
+                         self.c_word + (self.slope_word + self.curve_word * x) * x)
         p_top = _sigmoid(np.where(alone, self.c_alone, logit))
         z = -m / self.temperature + np.asarray(self.bias)
         z[rows, top] = -np.inf
@@ -128,7 +135,7 @@ class CalibrationTable:
     def check(self, labels: tuple[str, ...]) -> None:
         if not self.entries or len(self.snr_db) != len(self.entries):
             raise CalibrationError(f"calibration: {len(self.snr_db)} SNRs for {len(self.entries)} entries, "
-                              "expected one or more, as many of each")
+                                   "expected one or more, as many of each")
         if any(b <= a for a, b in zip(self.snr_db, self.snr_db[1:])) or not all(map(math.isfinite, self.snr_db)):
             raise CalibrationError(f"calibration: SNRs {list(self.snr_db)} must be finite and increasing")
         for c in self.entries:
@@ -152,7 +159,9 @@ class CalibrationTable:
             return math.exp(lin(math.log(max(x, 1e-12)), math.log(max(y, 1e-12))))
 
         return Calibration(slope_silence=lin(a.slope_silence, b.slope_silence),
-                           slope_word=lin(a.slope_word, b.slope_word), c_silence=lin(a.c_silence, b.c_silence),
+                           curve_silence=lin(a.curve_silence, b.curve_silence),
+                           slope_word=lin(a.slope_word, b.slope_word), curve_word=lin(a.curve_word, b.curve_word),
+                           c_silence=lin(a.c_silence, b.c_silence),
                            c_word=lin(a.c_word, b.c_word), c_alone=lin(a.c_alone, b.c_alone),
                            temperature=log(a.temperature, b.temperature),
                            gap=log(a.gap, b.gap), bias=tuple(lin(x, y) for x, y in zip(a.bias, b.bias)),
@@ -178,8 +187,9 @@ def raw_distribution(scores: np.ndarray) -> np.ndarray:
     return p / p.sum(axis=1, keepdims=True)
 
 
-FIT_BOUNDS = {"slope": (-5.0, 5.0), "c": (-20.0, 20.0), "log_temperature": (math.log(1e-3), math.log(1e4)),
-              "log_gap": (math.log(1e-3), math.log(1e4)), "logit_floor": (-14.0, 4.0), "bias": (-10.0, 10.0)}
+FIT_BOUNDS = {"slope": (-5.0, 5.0), "curve": (-1.0, 1.0), "c": (-20.0, 20.0),
+              "log_temperature": (math.log(1e-3), math.log(1e4)), "log_gap": (math.log(1e-3), math.log(1e4)),
+              "logit_floor": (-14.0, 4.0), "bias": (-10.0, 10.0)}
 """Bounds of the fitted parameters (so a degenerate fit, at an SNR where nothing is heard, stays finite)."""
 
 BIAS_PRIOR = 0.01
@@ -189,8 +199,8 @@ BIAS_PRIOR = 0.01
 def fit_calibration(scores: np.ndarray, frames: np.ndarray, true: np.ndarray, silence: int = 0) -> Calibration:
     """Maximum likelihood: minimise ``-(1/n) sum_n log P_n(true_n) + BIAS_PRIOR sum_l b_l^2`` over
     utterances of one SNR (``b`` of the silence label fixed at 0), by L-BFGS-B within
-    :data:`FIT_BOUNDS` on the slopes, the intercepts, ``log T``, ``log gap``, ``logit eps`` and
-    ``b``, from a few starting temperatures (the best optimum kept)."""
+    :data:`FIT_BOUNDS` on the slopes, curves and intercepts, ``log T``, ``log gap``, ``logit eps``
+    and ``b``, from a few starting temperatures (the best optimum kept)."""
     s = np.asarray(scores, dtype=float)
     f = np.asarray(frames, dtype=float)
     t = np.asarray(true, dtype=int)
@@ -201,21 +211,22 @@ def fit_calibration(scores: np.ndarray, frames: np.ndarray, true: np.ndarray, si
 
     def unpack(x: np.ndarray) -> Calibration:
         bias = np.zeros(K)
-        bias[others] = x[8:]
-        return Calibration(slope_silence=float(x[0]), slope_word=float(x[1]), c_silence=float(x[2]),
-                           c_word=float(x[3]), c_alone=float(x[4]), temperature=float(np.exp(x[5])),
-                           gap=float(np.exp(x[6])), floor=float(_sigmoid(x[7])), bias=tuple(map(float, bias)))
+        bias[others] = x[10:]
+        return Calibration(slope_silence=float(x[0]), curve_silence=float(x[8]), slope_word=float(x[1]),
+                           curve_word=float(x[9]), c_silence=float(x[2]), c_word=float(x[3]), c_alone=float(x[4]),
+                           temperature=float(np.exp(x[5])), gap=float(np.exp(x[6])), floor=float(_sigmoid(x[7])),
+                           bias=tuple(map(float, bias)))
 
     def objective(x: np.ndarray) -> float:
         p = unpack(x).distribution(s, f, silence)[np.arange(n), t]
-        return float(-np.log(np.maximum(p, 1e-300)).mean() + BIAS_PRIOR * np.sum(x[8:] ** 2))
+        return float(-np.log(np.maximum(p, 1e-300)).mean() + BIAS_PRIOR * np.sum(x[10:] ** 2))
 
     b = FIT_BOUNDS
-    bounds = [b["slope"]] * 2 + [b["c"]] * 3 + [b["log_temperature"], b["log_gap"], b["logit_floor"]] \
-        + [b["bias"]] * (K - 1)
+    bounds = ([b["slope"]] * 2 + [b["c"]] * 3 + [b["log_temperature"], b["log_gap"], b["logit_floor"]]
+              + [b["curve"]] * 2 + [b["bias"]] * (K - 1))
     best = None
     for t0 in (1.0, 10.0, 100.0):
-        x0 = np.array([0.0, 0.1, 0.0, 0.0, 2.0, math.log(t0), math.log(30.0), -8.0] + [0.0] * (K - 1))
+        x0 = np.array([0.0, 0.1, 0.0, 0.0, 2.0, math.log(t0), math.log(30.0), -8.0, 0.0, 0.0] + [0.0] * (K - 1))
         r = minimize(objective, x0, method="L-BFGS-B", bounds=bounds)
         if best is None or r.fun < best.fun:
             best = r

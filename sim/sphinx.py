@@ -31,7 +31,7 @@ from __future__ import annotations
 import logging
 import math
 from dataclasses import dataclass, field
-from typing import Iterable
+from typing import Iterable, Mapping
 
 import numpy as np
 
@@ -225,7 +225,7 @@ def config_for(scenario, require_calibration: bool = True) -> SphinxConfig:
 def _known(path, key: tuple, table: object, allowed) -> dict:
     from layers.kb import KbError
 
-    if not isinstance(table, dict):
+    if not isinstance(table, Mapping):
         raise KbError(path, key, f"expected a table, got {type(table).__name__}")
     for k in table:
         if k not in allowed:
@@ -264,7 +264,7 @@ def _record(path, key: tuple, table: object, cls, convert=lambda k, v: _value(v)
 def _vocabulary(path, phrases: object, labels: tuple[str, ...]) -> Vocabulary:
     from layers.kb import KbError
 
-    if not isinstance(phrases, dict):
+    if not isinstance(phrases, Mapping):
         raise KbError(path, (TABLE, "phrases"), "expected a table {label = [phrases]} for every spoken label")
     for k, v in phrases.items():
         if not isinstance(v, list) or not all(isinstance(p, str) for p in v):
@@ -282,7 +282,7 @@ def _calibration(path, given: object, labels: tuple[str, ...]) -> CalibrationTab
     key = (TABLE, "calibration")
     _known(path, key, given, ("fitted", "snr"))
     rows = given.get("snr", [])
-    if not isinstance(rows, list) or not all(isinstance(r, dict) for r in rows):
+    if not isinstance(rows, list) or not all(isinstance(r, Mapping) for r in rows):
         raise KbError(path, (*key, "snr"), "expected an array of tables [[speech_sphinx.calibration.snr]]")
     if not rows:
         return None
@@ -290,7 +290,7 @@ def _calibration(path, given: object, labels: tuple[str, ...]) -> CalibrationTab
     def per_label(k, v):
         if k not in ("bias",):
             return float(_value(v))
-        if not isinstance(v, dict):
+        if not isinstance(v, Mapping):
             raise ValueError("expected a table {label = number}")
         for label in v:
             if label not in labels:
