@@ -38,7 +38,7 @@ def decoding(n: int, seed: int) -> None:
     rng = np.random.default_rng(seed)
     listener = SphinxListener.factory(config, seed)(rng)
     labels = [x for x in config.vocabulary.labels if x != "silence"]
-    dec, whole = [], []
+    dec, whole, lengths = [], [], []
     for i in range(n):
         voice = config.voices.draw(rng)
         label = labels[int(rng.integers(len(labels)))]
@@ -50,12 +50,13 @@ def decoding(n: int, seed: int) -> None:
         config.calibration.distribution(d.scores, d.frames, snr)
         t2 = time.process_time()
         seconds = len(audio) / 16000
+        lengths.append(seconds)
         dec.append(seconds / max(t2 - t1, 1e-9))
         whole.append(seconds / max(t2 - t0, 1e-9))
     for what, x in (("decoding", dec), ("synthesis + noise + decoding", whole)):
         x = np.array(x)
         print(f"  {what:30s}: {np.median(x):5.1f}x real time (median), {np.percentile(x, 5):5.1f}x (5th percentile), "
-              f"{x.min():5.1f}x (slowest) over {n} utterances of {len(audio) / 16000:.1f}-ish s")
+              f"{x.min():5.1f}x (slowest) over {n} utterances of {np.mean(lengths):.2f} s on average")
 
 
 def process_cpu(backend: str, seconds: float, every_s: float, seed: int) -> float:
