@@ -142,10 +142,11 @@ def main() -> int:
     when = datetime.date.today().isoformat()
     n_train, n_test = len(train["true"]) // len(snrs), len(test["true"]) // len(snrs)
     table = CalibrationTable(tuple(snrs), tuple(entries), fitted=(
-        f"{when}: maximum likelihood per SNR (sim/sphinx.py fit_calibration) on {n_train} utterances per SNR "
+        f"{when}: maximum likelihood per SNR (sim/speech_calibration.py fit_calibration) on {n_train} utterances per SNR "
         f"from {args.speakers} speakers, labels uniform over {list(labels)} ({SILENCE}: cafeteria noise alone); "
         f"measured on {n_test} per SNR from {args.speakers} other speakers; "
-        f"benchmarks/speech_calibration.py --seed {args.seed}"))
+        f"python benchmarks/speech_calibration.py --n-train {n_train} --n-test {n_test} --speakers {args.speakers} "
+        f"--seed {args.seed} --write-kb"))
 
     lines = [f"calibration of the sphinx backend on held-out speakers ({n_test} utterances per SNR; ECE with 10 "
              "bins; floor: the top-label ECE of a perfectly calibrated recogniser with these confidences and "
