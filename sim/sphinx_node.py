@@ -24,6 +24,7 @@ decoding, so the same ``Speech`` messages.
 
 from __future__ import annotations
 
+import collections
 import logging
 import shutil
 import subprocess
@@ -39,20 +40,25 @@ log = logging.getLogger(__name__)
 
 
 class Espeak:
-    """espeak-ng as a synthesiser: ``say(voice, text)`` -> float samples at 16 kHz, cached."""
+    """espeak-ng as a synthesiser: ``say(voice, text)`` -> float samples at 16 kHz, cached in memory
+    per (voice, phrase), the ``cache_size`` most recently used (a person has a voice of their own, so
+    a long run would otherwise keep every past person's words: ~64 kB each, as float32)."""
 
-    def __init__(self, executable: str = "espeak-ng", timeout_s: float = 20.0) -> None:
+    def __init__(self, executable: str = "espeak-ng", timeout_s: float = 20.0, cache_size: int = 1024) -> None:
         path = shutil.which(executable)
         if path is None:
             raise AudioError(f"the sphinx speech backend needs {executable} to synthesise speech "
                              "(Debian/Ubuntu: apt-get install espeak-ng)")
         self.path = path
         self.timeout_s = timeout_s
-        self._cache: dict[tuple[Voice, str], np.ndarray] = {}
+        self.cache_size = cache_size
+        self._cache: collections.OrderedDict[tuple[Voice, str], np.ndarray] = collections.OrderedDict()
 
     def say(self, voice: Voice, text: str) -> np.ndarray:
         key = (voice, text)
-        if key not in self._cache:
+        if key in self._cache:
+            self._cache.move_to_end(key)
+        else:
             argv = [self.path, "-v", voice.espeak, "-p", str(voice.pitch), "-s", str(voice.speed_wpm),
                     "--stdout", text]
             try:
@@ -61,7 +67,9 @@ class Espeak:
                 err = getattr(e, "stderr", b"") or b""
                 raise AudioError(f"espeak-ng failed for voice {voice.espeak}, text {text!r}: "
                                  f"{err.decode(errors='replace').strip() or e}") from None
-            self._cache[key] = read_wav(done.stdout, f"espeak-ng ({voice.espeak}, {text!r})")
+            self._cache[key] = read_wav(done.stdout, f"espeak-ng ({voice.espeak}, {text!r})").astype(np.float32)
+            while len(self._cache) > self.cache_size:
+                self._cache.popitem(last=False)
         return self._cache[key]
 
 

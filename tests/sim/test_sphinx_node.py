@@ -71,11 +71,14 @@ def test_the_reported_message_validates_and_round_trips(listener):
     assert codec.decode(codec.encode(msg), Speech) == msg
 
 
-def test_the_cache_holds_one_waveform_per_voice_and_phrase():
-    synth = Espeak()
+def test_the_cache_holds_one_waveform_per_voice_and_phrase_the_latest_used():
+    synth = Espeak(cache_size=2)
     a = synth.say(VOICES[0], "table a")
     assert synth.say(VOICES[0], "table a") is a and len(synth._cache) == 1
     assert synth.say(VOICES[1], "table a") is not a and len(synth._cache) == 2
+    synth.say(VOICES[0], "table a")                  # used again: the other is the oldest now
+    synth.say(VOICES[0], "no")
+    assert list(synth._cache) == [(VOICES[0], "table a"), (VOICES[0], "no")]
 
 
 def run(seed):
