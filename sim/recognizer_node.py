@@ -26,8 +26,8 @@ what a report says does not depend on the timing of the run.
   with ``seen=False`` and the recogniser's prior (no evidence). Every report is stamped with the
   tick it is published at, so the filter can wait for it (layers/filter/schedule.py).
 
-The speech process has a second backend, ``--backend sphinx`` (``layers launch ...
---speech-backend sphinx``; :func:`speech_node`): the person's words are synthesised in the
+The speech process has a second backend, ``--speech-backend sphinx`` (a run flag: ``layers
+launch ... --speech-backend sphinx`` passes it on; :func:`speech_node`): the person's words are synthesised in the
 person's voice, mixed with cafeteria noise at the SNR of the truth's conditions and decoded by
 PocketSphinx (:mod:`sim.sphinx_node`); its reports take the place of the model's, in the same
 ``Speech`` message, on the same ticks. A new person (an arrival on ``sim/truth/intent``) gets
@@ -46,6 +46,7 @@ from typing import TYPE_CHECKING, Callable
 
 import numpy as np
 
+from layers.runtime.vocabulary import SPEECH_BACKENDS
 from layers.suggest import suggest
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (SILENCE, Activity, Speech, TruthGesture, TruthIntent, TruthRobotPose,
@@ -220,30 +221,16 @@ def speech_message(stamp_ns: int, nbest: dict[str, float], heard: bool = True) -
 # ---- processes ------------------------------------------------------------------------------
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of ``layers run speech`` / ``layers run activity``."""
-    from sim.node import add_flag
-
-    add_flag(parser, "--scenario", default="waiter", metavar="SCENARIO",
-             help="kb scenario (name or directory) whose vocabulary must match the recogniser's (default %(default)s)")
-    add_flag(parser, "--seed", type=int, default=0, help="seed of the recogniser's random numbers (default %(default)s)")
-    add_flag(parser, "--world", default=None, metavar="NAME",
-             help="the scenario's world variant, whose recogniser accuracy is used (default: its default)")
-    add_flag(parser, "--n-best", type=int, default=None, metavar="K",
-             help="keep the K most likely labels (default: all, the exact posterior)")
+    """The recognisers' own flags (``layers run speech`` / ``layers run activity``; the run flags
+    scenario, seed and world come from the process registry)."""
+    parser.add_argument("--n-best", type=int, default=None, metavar="K",
+                        help="keep the K most likely labels (default: all, the exact posterior)")
 
 
-BACKENDS = ("calibrated", "sphinx")
-"""Speech backends: the calibrated generative model (:mod:`sim.recognizer`) or PocketSphinx on
-synthesised speech in cafeteria noise (:mod:`sim.sphinx_node`)."""
-
-
-def add_speech_arguments(parser: argparse.ArgumentParser) -> None:
-    """Flags of ``layers run speech``: those of :func:`add_arguments` and ``--backend``
-    (``--speech-backend`` too, the name ``layers launch`` passes on)."""
-    add_arguments(parser)
-    parser.add_argument("--backend", "--speech-backend", dest="backend", choices=BACKENDS, default="calibrated",
-                        help="calibrated: the generative model (default); sphinx: PocketSphinx decodes synthesised "
-                             "speech in cafeteria noise (pip install '.[asr]', apt-get install espeak-ng)")
+BACKENDS = SPEECH_BACKENDS
+"""Speech backends (the run flag ``--speech-backend``, :mod:`layers.runtime.vocabulary`): the
+calibrated generative model (:mod:`sim.recognizer`) or PocketSphinx on synthesised speech in
+cafeteria noise (:mod:`sim.sphinx_node`)."""
 
 
 def _scenario(args: argparse.Namespace):
@@ -283,9 +270,9 @@ def speech_node(seed: int, backend: str = "calibrated", scenario=None, n_best: i
 
 
 def make_speech_node(args: argparse.Namespace) -> SpeechNode:
-    """``layers run speech``: example ``layers run speech --scenario waiter --seed 3 --backend sphinx``."""
+    """``layers run speech``: example ``layers run speech --scenario waiter --seed 3 --speech-backend sphinx``."""
     scenario = _scenario(args)
-    return speech_node(getattr(args, "seed", 0) or 0, getattr(args, "backend", None) or "calibrated",
+    return speech_node(getattr(args, "seed", 0) or 0, getattr(args, "speech_backend", None) or "calibrated",
                        scenario, getattr(args, "n_best", None), _world(args, scenario).speech)
 
 

@@ -1,6 +1,6 @@
 """The ``speech`` process's PocketSphinx backend: the person's words synthesised, mixed and decoded.
 
-``layers run speech --backend sphinx`` (``layers launch ... --speech-backend sphinx``). For each
+``layers run speech --speech-backend sphinx`` (``layers launch ... --speech-backend sphinx``). For each
 utterance the simulator reports (``sim/truth/utterance``: the label, the distance to the robot
 and the ambient noise level):
 

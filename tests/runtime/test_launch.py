@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from layers.transport.replay import recording_info
+from layers.transport.recording import recording_info
 from tests.conftest import REPO
 from tests.runtime.conftest import TEST_NODES, children_of
 
@@ -131,14 +131,16 @@ def test_speech_backend_reaches_the_speech_process_alone(tmp_path):
     from layers.runtime.launch import Launch, LaunchOptions
 
     runner = Launch(LaunchOptions(nodes=("speech", "activity"), log_dir=tmp_path,
-                                  flags={"--speech-backend": "sphinx", "--seed": "3"}))
+                                  values={"speech_backend": "sphinx", "seed": 3}))
     speech, activity = runner._argv("speech"), runner._argv("activity")
     assert speech[speech.index("--speech-backend") + 1] == "sphinx" and "--seed" in speech
     assert "--speech-backend" not in activity and "--seed" in activity
 
 
-def test_an_unknown_speech_backend_is_refused_with_a_suggestion(capsys):
+def test_an_unknown_speech_backend_is_refused(capsys):
     from layers.cli import main
 
-    assert main(["launch", "waiter", "--speech-backend", "sphix", "--minutes", "0.01"]) == 2
-    assert "unknown backend 'sphix'; did you mean 'sphinx'?" in capsys.readouterr().err
+    with pytest.raises(SystemExit) as e:
+        main(["launch", "waiter", "--speech-backend", "sphix", "--minutes", "0.01"])
+    assert e.value.code == 2
+    assert "invalid choice: 'sphix' (choose from 'calibrated', 'sphinx')" in capsys.readouterr().err
