@@ -15,6 +15,7 @@ answers      person ``k``'s answers to the robot: whether, what, pointing, patie
 ambient      background noise and occlusion (``sim.ambient``)
 sensors      the robot's own sensors and the physics: floor friction, odometry, landmarks, wrench,
              cup perception, the EKF's initial error
+voices       person ``k``'s voice for the sphinx speech backend (``sim.sphinx_node``; index k)
 ============ ====================================================================================
 """
 
@@ -22,7 +23,7 @@ from __future__ import annotations
 
 import numpy as np
 
-STREAMS = {"speech": 1, "activity": 2, "people": 3, "answers": 4, "ambient": 5, "sensors": 6}
+STREAMS = {"speech": 1, "activity": 2, "people": 3, "answers": 4, "ambient": 5, "sensors": 6, "voices": 7}
 
 
 def rng_for(seed: int, stream: str, *index: int) -> np.random.Generator:

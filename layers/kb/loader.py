@@ -22,6 +22,9 @@ table           required  contents
 ``world``       no        reserved (the simulated world: people, recognisers; sim/worlds.py): kept raw
 ==============  ========  =============================================================
 
+``speech_sphinx`` (optional) is reserved too: the PocketSphinx speech backend's phrases,
+acoustics and calibration, kept raw and read by ``sim.sphinx.config_for``.
+
 A top-level table close to a known name is taken for a typo (error with a suggestion); any
 other unknown table is kept raw in ``Scenario.reserved`` with a warning. Probabilities in the
 HMM tables may be expressions over ``[params]``, like rule numbers.
@@ -58,9 +61,9 @@ log = logging.getLogger(__name__)
 
 TOLERANCE = 1e-6
 KNOWN = ("scenario", "features", "states", "coverage", "actions", "sources", "params", "rules",
-         "regions", "navigation", "hmm", "holding", "hierarchy", "programs", "world")
+         "regions", "navigation", "hmm", "holding", "hierarchy", "programs", "world", "speech_sphinx")
 REQUIRED = ("scenario", "features", "states", "actions", "sources", "rules")
-RESERVED = ("hierarchy", "programs", "world")
+RESERVED = ("hierarchy", "programs", "world", "speech_sphinx")
 
 
 def _read(path: Path) -> dict:

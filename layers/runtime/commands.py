@@ -28,6 +28,7 @@ EPILOG_ROUTER = """example:
 EPILOG_LAUNCH = """examples:
   layers launch waiter --controller fpomdp --minutes 3 --rate max --record run.mcap
   layers launch waiter --nodes filter,reasoner,sequencer,sim --restart --json
+  layers launch waiter --speech-backend sphinx --minutes 1 --rate max --record run.mcap
 """
 EPILOG_DEMO = """example:
   layers demo --minutes 3 --rate max     (records to recordings/demo-YYYYmmdd-HHMMSS.mcap)
@@ -188,10 +189,10 @@ def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
 
     if not demo:
         p.add_argument("scenario", metavar="SCENARIO", help="a scenario (layers kb list), e.g. waiter")
-        add_run_flags(p, ("controller", "seed", "rate", "minutes", "world"))
+        add_run_flags(p, ("controller", "seed", "rate", "minutes", "world", "speech_backend"))
         p.add_argument("--record", metavar="FILE.mcap", help="record everything to FILE.mcap")
     else:
-        add_run_flags(p, ("controller", "seed", "rate", "minutes", "world"), rate=None, minutes=3.0)
+        add_run_flags(p, ("controller", "seed", "rate", "minutes", "world", "speech_backend"), rate=None, minutes=3.0)
     p.add_argument("--restart", action="store_true", help="restart a process that dies")
     p.add_argument("--nodes", metavar="A,B,...",
                    help="processes to start, in order (default: every available one, the simulator last)")

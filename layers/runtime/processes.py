@@ -3,8 +3,8 @@
 :data:`PROCESSES` is the one place that says what each process of DESIGN.md is: its node's
 factory (``"module:function"``, imported only when the process is started, so ``layers --help``
 does not load PyBullet) and the run flags it takes (:mod:`layers.runtime.vocabulary`: scenario,
-controller, seed, rate, minutes, world). The module's ``add_arguments(parser)``, if it has one,
-adds the node's *own* flags (``--gui``, ``--policy`` ...). ``layers run NAME`` builds its parser
+controller, seed, rate, minutes, world, speech_backend). The module's ``add_arguments(parser)``,
+if it has one, adds the node's *own* flags (``--gui``, ``--policy`` ...). ``layers run NAME`` builds its parser
 from these (:func:`parser`), and ``layers launch`` passes each child exactly the run flags it
 takes (:func:`run_argv`), so no one reads another module's parser.
 
@@ -43,7 +43,7 @@ class Process:
 PROCESSES: dict[str, Process] = {p.name: p for p in (
     Process("sim", "sim.node:make_node", ("scenario", "seed", "rate", "minutes", "world"),
             "the PyBullet world; owns simulated time"),
-    Process("speech", "sim.recognizer_node:make_speech_node", ("scenario", "seed", "world"),
+    Process("speech", "sim.recognizer_node:make_speech_node", ("scenario", "seed", "world", "speech_backend"),
             "the speech recogniser: n-best lists"),
     Process("activity", "sim.recognizer_node:make_activity_node", ("scenario", "seed", "world"),
             "the activity recogniser: distributions over activities"),

@@ -1,10 +1,10 @@
 """The run's shared flags, defined once: every process and command that takes one takes this one.
 
 A run is described by a few words that several processes need: the scenario, the controller,
-the seed, the rate, the simulated minutes and the world. :data:`RUN_FLAGS` defines each
-(spelling, type, default, help) once; the process registry (:mod:`layers.runtime.processes`)
-says which of them each process takes, ``layers run NAME`` adds exactly those to its parser and
-``layers launch`` passes exactly those on.
+the seed, the rate, the simulated minutes, the world and the speech recogniser's backend.
+:data:`RUN_FLAGS` defines each (spelling, type, default, help) once; the process registry
+(:mod:`layers.runtime.processes`) says which of them each process takes, ``layers run NAME``
+adds exactly those to its parser and ``layers launch`` passes exactly those on.
 """
 
 from __future__ import annotations
@@ -39,6 +39,11 @@ def parse_minutes(text: str) -> float:
     if not (minutes > 0 and math.isfinite(minutes)):
         raise argparse.ArgumentTypeError(f"minutes must be > 0, got {text}")
     return minutes
+
+
+SPEECH_BACKENDS = ("calibrated", "sphinx")
+"""The speech process's recognisers (``sim.recognizer_node``): the calibrated generative model
+(``sim.recognizer``) or PocketSphinx on synthesised speech (``sim.sphinx_node``)."""
 
 
 @dataclass(frozen=True)
@@ -81,6 +86,10 @@ RUN_FLAGS: dict[str, RunFlag] = {f.name: f for f in (
     RunFlag("world", dict(default=None, metavar="NAME",
                           help="the scenario's world variant (world.toml: e.g. quiet, cafeteria, loud; "
                                "default: the scenario's default)")),
+    RunFlag("speech_backend", dict(default=None, choices=SPEECH_BACKENDS,
+                                   help="the speech recogniser: calibrated, the generative model (default), or "
+                                        "sphinx, PocketSphinx on synthesised speech in cafeteria noise "
+                                        "(pip install '.[asr]', apt-get install espeak-ng)")),
 )}
 
 

@@ -125,3 +125,22 @@ def test_a_sim_py_in_the_working_directory_does_not_replace_the_simulator(tmp_pa
     assert p.returncode == 0, p.stderr + "".join(f.read_text() for f in (tmp_path / "logs").glob("*.log"))
     s = json.loads(p.stdout)
     assert s["processes"]["sim"]["exit"] == 0 and s["simulated_s"] == pytest.approx(1.2)
+
+
+def test_speech_backend_reaches_the_speech_process_alone(tmp_path):
+    from layers.runtime.launch import Launch, LaunchOptions
+
+    runner = Launch(LaunchOptions(nodes=("speech", "activity"), log_dir=tmp_path,
+                                  values={"speech_backend": "sphinx", "seed": 3}))
+    speech, activity = runner._argv("speech"), runner._argv("activity")
+    assert speech[speech.index("--speech-backend") + 1] == "sphinx" and "--seed" in speech
+    assert "--speech-backend" not in activity and "--seed" in activity
+
+
+def test_an_unknown_speech_backend_is_refused(capsys):
+    from layers.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["launch", "waiter", "--speech-backend", "sphix", "--minutes", "0.01"])
+    assert e.value.code == 2
+    assert "invalid choice: 'sphix' (choose from 'calibrated', 'sphinx')" in capsys.readouterr().err

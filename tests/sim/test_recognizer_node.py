@@ -177,3 +177,15 @@ def test_a_person_keeping_silent_is_not_an_utterance():
     say(sim, 1, "silence")
     tick(sim, 1)
     assert len(out) == 1 and not out[0].heard and out[0].utterances[0] == "silence"
+
+
+def test_only_speech_takes_the_speech_backend_and_an_unknown_one_is_named():
+    from layers.runtime import processes
+    from sim.recognizer import RecognizerError
+    from sim.recognizer_node import speech_node
+
+    assert processes.parser("speech").parse_args(["--speech-backend", "sphinx"]).speech_backend == "sphinx"
+    assert processes.parser("speech").parse_args([]).speech_backend is None      # the calibrated model
+    assert "--speech-backend" not in processes.parser("activity")._option_string_actions
+    with pytest.raises(RecognizerError, match="unknown backend 'sphnx'; did you mean 'sphinx'"):
+        speech_node(0, "sphnx")
