@@ -85,6 +85,7 @@ def run(spec: RunSpec, keys: Iterable[str] = SCORING_KEYS,
         meta = {"scenario": spec.scenario, "controller": spec.controller, "seed": str(spec.seed), "rate": "max",
                 "minutes": str(spec.minutes), "bus": "memory", **({"world": spec.world} if spec.world else {})}
         nodes.insert(0, RecorderNode(Path(record), run=meta))
+        nodes.insert(1, build_node("viz", values))   # the recording opens in Foxglove as it is
     bus = MemoryBus(process="experiment")
     trace = Trace(run={"scenario": spec.scenario, "controller": spec.controller, "seed": str(spec.seed),
                        "minutes": str(spec.minutes), "world": spec.world or ""})

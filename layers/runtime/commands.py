@@ -326,10 +326,11 @@ def cmd_info(args: argparse.Namespace) -> int:
     if d["run"]:
         print("  run: " + ", ".join(f"{k} {v}" for k, v in d["run"].items()))
     width = max((len(c["topic"]) for c in d["channels"]), default=5)
-    print(f"  {'topic':{width}s}  {'schema':16s} {'messages':>9s} {'rate Hz':>9s}")
+    sw = max((len(c["schema"]) for c in d["channels"]), default=6)
+    print(f"  {'topic':{width}s}  {'schema':{sw}s} {'messages':>9s} {'rate Hz':>9s}")
     for c in d["channels"]:
         rate = f"{c['rate_hz']:9.2f}" if c["rate_hz"] is not None else f"{'-':>9s}"
-        print(f"  {c['topic']:{width}s}  {c['schema']:16s} {c['messages']:9d} {rate}")
+        print(f"  {c['topic']:{width}s}  {c['schema']:{sw}s} {c['messages']:9d} {rate}")
     return 0
 
 

@@ -42,8 +42,9 @@ from layers.transport.zenoh_bus import ZenohBus, free_port, wait_port
 
 log = logging.getLogger(__name__)
 
-DEFAULT_NODES = ("filter", "reasoner", "sequencer", "speech", "activity", "sim")
-"""Processes launched when ``nodes`` is not given, in start order (the simulator last)."""
+DEFAULT_NODES = ("filter", "reasoner", "sequencer", "speech", "activity", "viz", "sim")
+"""Processes launched when ``nodes`` is not given, in start order (the simulator last); ``viz``
+(the run in Foxglove's schemas) only when recording."""
 
 STARTUP_TIMEOUT_S = 120.0
 STOP_TIMEOUT_S = 3.0
@@ -215,6 +216,8 @@ class Launch:
             for name in DEFAULT_NODES:
                 if name == "reasoner" and not run_by.reasoner:
                     self.skipped[name] = f"the {run_by.name} controller decides without a reasoner"
+                    continue
+                if name == "viz" and self.options.record is None:
                     continue
                 try:
                     processes.factory(name)

@@ -55,6 +55,8 @@ PROCESSES: dict[str, Process] = {p.name: p for p in (
             "runs each decision's Flexible Program"),
     Process("recorder", "layers.runtime.recorder_node:make_node", (),
             "every key under the namespace into MCAP"),
+    Process("viz", "layers.viz.node:make_node", ("scenario",),
+            "the run in Foxglove's schemas (viz/map, viz/scene, viz/tf, viz/log)"),
 )}
 """Process name -> :class:`Process` (DESIGN.md, "Processes"; ``router`` is not a node)."""
 

@@ -117,6 +117,14 @@ def _schema_text(kind: type[Message]) -> str:
     return json.dumps(schema, sort_keys=True)
 
 
+def schema_name(kind: type[Message]) -> str:
+    """The name of ``kind``'s schema in a recording: ``layers.NAME`` for ours, Foxglove's own
+    name (``foxglove.SceneUpdate`` ...) for the types of :mod:`layers.transport.foxglove`, so that
+    Foxglove shows those without setup."""
+    _check_kind(kind)
+    return getattr(kind, "SCHEMA", None) or f"layers.{kind.__name__}"
+
+
 def json_schema(kind: type[Message]) -> dict:
     """The JSON Schema (draft 2020-12) of ``kind``, with the type itself at the top level.
 

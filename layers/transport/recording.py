@@ -3,7 +3,8 @@
 Writing: every message under a namespace into an MCAP file.
 
 One channel per key (topic ``{ns}/{key}``, message encoding ``json``), one schema per message
-type (schema encoding ``jsonschema``, the type's JSON Schema from :func:`codec.json_schema`),
+type (schema encoding ``jsonschema``, the type's JSON Schema from :func:`codec.json_schema`,
+named ``layers.NAME``, or Foxglove's name for the ``viz/...`` types, :func:`codec.schema_name`),
 zstd-compressed chunks; the file opens in Foxglove and the ``mcap`` CLI. A metadata record
 ``layers`` holds the namespace and what describes the run (``run``: for a launch, its scenario,
 controller, seed, rate and minutes), which ``layers replay --check`` and ``layers info`` read.
@@ -105,12 +106,12 @@ class Recorder:
             schema = self._schemas.get(kind)
             if schema is None:
                 data = json.dumps(codec.json_schema(kind)).encode()
-                schema = self._writer.register_schema(kind.__name__, SCHEMA_ENCODING, data)
+                schema = self._writer.register_schema(codec.schema_name(kind), SCHEMA_ENCODING, data)
                 self._schemas[kind] = schema
             stream = registry.stream_for(key)
             channel = self._writer.register_channel(
                 registry.full_key(self.namespace, key), MESSAGE_ENCODING, schema,
-                metadata={"pattern": stream.pattern, "type": kind.__name__},
+                metadata={"pattern": stream.pattern, "type": codec.schema_name(kind)},
             )
             self._channels[key] = channel
         return channel

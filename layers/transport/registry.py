@@ -10,7 +10,9 @@ Keys here are relative to the namespace (DESIGN.md, "Key expressions"): the bus 
 - state (clock, features, belief, sequencer status) is reliable, blocks, and is *latched*: a
   late joiner receives the last sample (the simulator waits on the belief at ``--rate max``, so
   the clock and belief must not be lost);
-- diagnostics are best effort, dropped first, at background priority.
+- diagnostics are best effort, dropped first, at background priority;
+- the Foxglove view of the run (``viz/...``) is reliable at a low priority; its static map is
+  latched.
 """
 
 from __future__ import annotations
@@ -21,6 +23,7 @@ from typing import Literal
 
 from layers.transport import keyexpr
 from layers.suggest import suggest
+from layers.transport.foxglove import FrameTransform, Log, SceneUpdate
 from layers.transport.messages import (
     Activity, Belief, Clock, Control, ControlState, DecideRequest, Decision, Diagnostics, Executed, FaultEvent,
     Features, ForceTorque, Localization, Message, SequencerStatus, SkillGoal, SkillStatus,
@@ -55,6 +58,8 @@ COMMAND = Qos(reliable=True, block=True, priority="interactive_high")
 STATE = Qos(reliable=True, block=True, priority="data_high", latched=True)
 EVENT = Qos(reliable=True, block=True, priority="data")
 BACKGROUND = Qos(reliable=False, block=False, priority="background")
+VIZ = Qos(reliable=True, block=True, priority="data_low")
+VIZ_STATE = Qos(reliable=True, block=True, priority="data_low", latched=True)
 
 
 @dataclass(frozen=True)
@@ -90,6 +95,10 @@ STREAMS: tuple[Stream, ...] = (
     Stream("sim/truth/robot_pose", TruthRobotPose, EVENT),
     Stream("sim/truth/cup", TruthCup, EVENT),
     Stream("faults/**", FaultEvent, EVENT),
+    Stream("viz/map", SceneUpdate, VIZ_STATE),
+    Stream("viz/scene", SceneUpdate, VIZ),
+    Stream("viz/tf", FrameTransform, VIZ),
+    Stream("viz/log", Log, VIZ),
     Stream("diagnostics/*", Diagnostics, BACKGROUND),
     Stream("recorder/control", Control, COMMAND, reply=ControlState),
     Stream("replay/control", Control, COMMAND, reply=ControlState),

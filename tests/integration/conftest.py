@@ -130,7 +130,7 @@ def check_schemas(path: Path) -> dict[str, int]:
             schema = summary.schemas.get(channel.schema_id)
             assert schema is not None, f"channel '{channel.topic}' has no schema"
             kind = registry.type_for(registry.relative_key(namespace, channel.topic))
-            assert (schema.name, schema.encoding) == (kind.__name__, "jsonschema"), channel.topic
+            assert (schema.name, schema.encoding) == (codec.schema_name(kind), "jsonschema"), channel.topic
             doc = json.loads(schema.data)
             assert doc == codec.json_schema(kind), f"'{channel.topic}': the schema is not {kind.__name__}'s"
             cls = jsonschema.validators.validator_for(doc)

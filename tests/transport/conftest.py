@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from layers.transport import foxglove as fx
 from layers.transport import messages as m
 
 EYE = ((0.04, 0.01, 0.0), (0.01, 0.04, 0.0), (0.0, 0.0, 0.01))
@@ -40,6 +41,14 @@ def sample_messages() -> dict[type[m.Message], m.Message]:
                       latency_samples=3, latency_mean_ns=1500.0, latency_max_ns=3000),
         m.Control(stamp_ns=9, command="step", count=3),
         m.ControlState(stamp_ns=9, process="replay", state="paused", detail={"played": 12, "path": "a.mcap"}),
+        fx.FrameTransform(stamp_ns=10, timestamp=fx.Time.of(10), parent_frame_id="map", child_frame_id="base_link",
+                          translation=fx.Vector3(1.0, 2.0, 0.0), rotation=fx.Quaternion(0.0, 0.0, 0.6, 0.8)),
+        fx.SceneUpdate(stamp_ns=10, entities=(fx.SceneEntity(
+            timestamp=fx.Time.of(10), frame_id="map", id="person",
+            cylinders=(fx.CylinderPrimitive(fx.Pose(fx.Vector3(2.0, 1.3, 0.85)), fx.Vector3(0.5, 0.5, 1.7),
+                                            fx.Color(0.2, 0.5, 0.9)),),
+            texts=(fx.TextPrimitive(fx.Pose(fx.Vector3(2.0, 1.3, 1.9)), "wants a cup at A"),)),)),
+        fx.Log(stamp_ns=11, timestamp=fx.Time.of(11), level=2, message="decided ask_where", name="reasoner"),
     ]
     return {type(s): s for s in samples}
 

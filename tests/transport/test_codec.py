@@ -9,6 +9,7 @@ import jsonschema
 import pytest
 from hypothesis import HealthCheck, given, settings, strategies as st
 
+from layers.transport import foxglove as fx
 from layers.transport import messages as m
 from layers.transport.codec import DecodeError, EncodeError, decode, encode, json_schema
 
@@ -116,7 +117,7 @@ json_values = st.recursive(
 
 
 @settings(max_examples=60, deadline=None)
-@given(st.sampled_from(m.ALL_TYPES), st.binary(max_size=64))
+@given(st.sampled_from(m.ALL_TYPES + tuple(fx.SCHEMAS)), st.binary(max_size=64))
 def test_random_bytes_only_ever_raise_decode_error(kind, data):
     try:
         decode(data, kind)
@@ -125,7 +126,7 @@ def test_random_bytes_only_ever_raise_decode_error(kind, data):
 
 
 @settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
-@given(st.sampled_from(m.ALL_TYPES), st.data())
+@given(st.sampled_from(m.ALL_TYPES + tuple(fx.SCHEMAS)), st.data())
 def test_random_json_decodes_to_a_valid_message_or_a_decode_error(samples, kind, data):
     # Start from a valid sample's fields and perturb one of them with arbitrary JSON.
     obj = json.loads(encode(samples[kind]))

@@ -9,13 +9,14 @@ import numpy as np
 import pytest
 from hypothesis import given, settings, strategies as st
 
+from layers.transport import foxglove as fx
 from layers.transport import messages as m
 
 COV = ((1.0, 0.0, 0.0), (0.0, 1.0, 0.0), (0.0, 0.0, 1.0))
 
 
 def test_every_type_has_a_sample(samples):
-    assert set(samples) == set(m.ALL_TYPES)
+    assert set(samples) == set(m.ALL_TYPES) | set(fx.SCHEMAS)
 
 
 def test_messages_are_frozen(samples):

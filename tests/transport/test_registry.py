@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import pytest
 
+from layers.transport import foxglove as fx
 from layers.transport import messages as m
 from layers.transport import registry as reg
 from layers.transport.keyexpr import KeyExprError
@@ -11,7 +12,7 @@ from layers.transport.keyexpr import KeyExprError
 
 def test_every_message_type_has_a_stream():
     kinds = {s.kind for s in reg.STREAMS} | {s.reply for s in reg.STREAMS if s.reply}
-    assert kinds == set(m.ALL_TYPES)
+    assert kinds == set(m.ALL_TYPES) | set(fx.SCHEMAS)
 
 
 @pytest.mark.parametrize(
