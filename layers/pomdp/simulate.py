@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
+from typing import Callable, Iterator
 
 import numpy as np
 import scipy.sparse as sp
@@ -212,24 +213,40 @@ def _check(m: Pomdp, policy: Policy, horizon: int) -> None:
         check(m.n_states, m.n_actions)
 
 
+def walk(
+    m: Pomdp, choose: Callable[[int, Beliefs], np.ndarray], *, runs: int, horizon: int, rng: np.random.Generator
+) -> Iterator[tuple[int, np.ndarray, Beliefs, np.ndarray]]:
+    """The steps of ``runs`` simulated runs of ``horizon`` steps (module doc), as they happen.
+
+    At each step t it calls ``choose(t, B_t)`` on the batch of beliefs (an (N, S) array, or a csr
+    matrix for a sparse model whose b_0 has a small support) for one action per run, then yields
+    (t, s_t, B_t, a_t); the runs move on when the next step is asked for, so the draws from
+    ``rng`` are the same whoever consumes the steps. The last step is yielded without its
+    transition (it cannot change a return).
+    """
+    sampler = Sampler(m)
+    s = sampler.start(runs, rng)
+    B = _start(m, runs)
+    for t in range(horizon):
+        a = choose(t, B)
+        yield t, s, B, a
+        if t + 1 == horizon:
+            break
+        s, o = sampler.step(s, a, rng)
+        B = _update(m, B, a, o, t)
+
+
 def evaluate(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.random.Generator) -> Evaluation:
     """Mean discounted return of ``policy`` over ``runs`` simulated runs of ``horizon`` steps."""
     if not isinstance(runs, (int, np.integer)) or runs < 2:
         raise ValueError(f"runs: {runs!r}, expected at least 2 (a confidence interval needs two)")
     _check(m, policy, horizon)
-    sampler = Sampler(m)
-    s = sampler.start(runs, rng)
-    B = _start(m, runs)
     G = np.zeros(runs)
     weight = 1.0
-    for t in range(horizon):
-        a = _actions(m, policy, _dense(B), t)
+    choose = lambda t, B: _actions(m, policy, _dense(B), t)  # noqa: E731
+    for _, s, _, a in walk(m, choose, runs=runs, horizon=horizon, rng=rng):
         G += weight * m.R[a, s]
         weight *= m.discount
-        if t + 1 == horizon:
-            break  # the last transition cannot change the return
-        s, o = sampler.step(s, a, rng)
-        B = _update(m, B, a, o, t)
     std = float(G.std(ddof=1))
     result = Evaluation(
         mean=float(G.mean()), ci95=float(1.96 * std / np.sqrt(runs)), std=std,

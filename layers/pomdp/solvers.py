@@ -3,6 +3,12 @@
 Each entry takes a model and its limits and returns a :class:`Solved`: the policy to write, and
 honest bounds at the initial belief (``lower`` a value some policy is guaranteed to reach,
 ``upper`` a value no policy can beat; either may be unknown).
+
+:func:`solve` hands back lower-bound policies compacted (:func:`layers.pomdp.pruning.compact`):
+only the vectors that are the first maximum at some belief the policy meets from b_0, which
+leaves its value and action at b_0, and its actions at every belief sampled, as they were. The
+compaction runs after the solver's time limit, as writing a policy does (``meta["compact"]``
+gives its time); ``Limits(compact=False)`` keeps every vector.
 """
 
 from __future__ import annotations
@@ -12,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from layers.pomdp import bounds, exact, hsvi, mdp, pbvi, perseus, sarsop
+from layers.pomdp import bounds, exact, hsvi, mdp, pbvi, perseus, pruning, sarsop
 from layers.pomdp.model import ModelError, Pomdp, suggest
 from layers.pomdp.policy import AlphaPolicy
 
@@ -30,6 +36,7 @@ class Limits:
     horizon: int | None = None
     progress: Progress | None = None
     seed: int = 0
+    compact: bool = True
 
     def kwargs(self, with_progress: bool = True) -> dict:
         """Keyword arguments of the value-iteration solvers (mdp, qmdp, fib, blind)."""
@@ -133,11 +140,19 @@ def default_precision(solver: str) -> float:
 
 
 def solve(m: Pomdp, solver: str, lim: Limits) -> Solved:
+    """Run ``solver`` on ``m`` within ``lim``; a lower-bound policy comes back compacted (module doc)."""
     try:
         run, _ = SOLVERS[solver]
     except KeyError:
         raise ModelError(f"unknown solver '{solver}'{suggest(solver, list(SOLVERS))}; expected one of {', '.join(SOLVERS)}") from None
-    return run(m, lim)
+    solved = run(m, lim)
+    p = solved.policy
+    if not lim.compact or p.meta.get("bound") != "lower" or p.meta.get("execution") is not None or m.discount >= 1.0:
+        return solved
+    small = pruning.compact(m, p, np.random.default_rng(lim.seed))
+    lower = small.value(m.initial)  # the written vectors' own value (the same: b_0's maximiser is kept)
+    meta = {**small.meta, "lower": lower} if "lower" in small.meta else small.meta
+    return Solved(AlphaPolicy(small.vectors, small.actions, meta), lower, solved.upper)
 
 
 def execution_policy(p: AlphaPolicy) -> mdp.MostLikelyState | AlphaPolicy:
