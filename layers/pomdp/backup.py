@@ -79,6 +79,12 @@ class Dynamics:
         # T[a]ᵀ as csr: b T[a] = (T[a]ᵀ bᵀ)ᵀ without scipy transposing T[a] at every call
         self.Tt = [sp.csr_array(t.T) for t in self.T] if m.sparse else None
         self.ZTs = np.stack(self.ZT)  # (A, O, S')
+        self.all_columns = np.arange(self.nS)
+        self.Tcat = None  # row s·A + a is T[a][s] (sparse models; see local_successors)
+        if m.sparse:
+            order = np.arange(self.nS * self.nA).reshape(self.nA, self.nS).T.ravel()  # s·A + a -> a·S + s
+            self.Tcat = sp.csr_array(sp.vstack(self.T, format="csr")[order])
+            self.Tcat.sort_indices()
 
     def predict(self, B: np.ndarray, a: int) -> np.ndarray:
         """(B T[a]) for beliefs B (N, S) -> (N, S')."""
@@ -97,6 +103,31 @@ class Dynamics:
         for a in range(self.nA):
             J[a] = self.predict(b[None, :], a) * self.ZT[a]
         return J
+
+    def local_successors(self, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """J restricted to the states successors can reach: (J[:, :, cols], cols), cols sorted.
+
+        For a sparse model the rows T[a][s] of the states s in b's support are gathered from one
+        csr matrix whose row s·A + a is T[a][s], so the cost is that of the few non-zeros involved
+        rather than A products over all S states (RockSample_7_8: 256 of 12,545 states in b).
+        Dense models take every column.
+        """
+        if self.Tcat is None:
+            return self.successors(b), self.all_columns
+        sup = np.flatnonzero(b)
+        rows = (sup[:, None] * self.nA + np.arange(self.nA)[None, :]).ravel()
+        start = self.Tcat.indptr[rows]
+        count = self.Tcat.indptr[rows + 1] - start
+        total = int(count.sum())
+        first = np.cumsum(count) - count
+        at = np.repeat(start - first, count) + np.arange(total)
+        col = self.Tcat.indices[at]
+        weight = self.Tcat.data[at] * np.repeat(np.repeat(b[sup], self.nA), count)
+        act = np.repeat(np.tile(np.arange(self.nA), sup.size), count)
+        cols, pos = np.unique(col, return_inverse=True)
+        nc = cols.size
+        pred = np.bincount(act * nc + pos, weights=weight, minlength=self.nA * nc).reshape(self.nA, nc)
+        return pred[:, None, :] * self.ZTs[:, :, cols], cols
 
     def back(self, a: int, g: np.ndarray) -> np.ndarray:
         """R[a] + γ (T[a] gᵀ)ᵀ for g (N, S')."""
@@ -181,27 +212,28 @@ def backup(dyn: Dynamics, B: np.ndarray, Gamma: np.ndarray) -> Backed:
 
 
 def backup_one(
-    dyn: Dynamics, b: np.ndarray, J: np.ndarray, Gamma: np.ndarray
+    dyn: Dynamics, b: np.ndarray, J: np.ndarray, Gamma: np.ndarray, cols: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int, float, np.ndarray, np.ndarray]:
-    """The backup at one belief b whose successors J (A, O, S) are already known (trial solvers).
+    """The backup at one belief b whose successors J (A, O, S) are already known (trial solvers);
+    with ``cols``, J is (A, O, len(cols)) over those states only (:meth:`Dynamics.local_successors`).
 
     Returns (vector, action, its value at b, W, refs) with W[a, o] = max_k J[a, o] · Γ_k, which
     is P(o | b, a) · V_Γ(τ(b, a, o)), so that the lower-bound Q-value is b · R[a] + γ Σ_o W[a, o],
-    and refs (O,) the rows of Γ the vector is made of.
+    and refs (O,) the rows of Γ the vector is made of. Only the best action's vector is built
+    (its value is that Q-value, so the others need not be).
     """
-    cols = _support(J, dyn.nS)
-    vals = J[:, :, cols].reshape(dyn.nA * dyn.nO, -1) @ Gamma[:, cols].T  # (A·O, K)
+    if cols is None:
+        cols = _support(J, dyn.nS)
+        J = J[:, :, cols]
+    G = Gamma if isinstance(cols, slice) or cols.size == dyn.nS else Gamma[:, cols]
+    vals = J.reshape(dyn.nA * dyn.nO, -1) @ G.T  # (A·O, K)
     best = np.argmax(vals, axis=1)
     W = vals[np.arange(best.size), best].reshape(dyn.nA, dyn.nO)
     best = best.reshape(dyn.nA, dyn.nO)
-    g = np.einsum("aos,aos->as", Gamma[best], dyn.ZTs)  # Σ_o Z[a, s', o] Γ[k*(a, o), s']
-    if dyn.dense is not None:
-        alphas = dyn.R + dyn.gamma * np.einsum("ast,at->as", dyn.dense, g)
-    else:
-        alphas = np.stack([dyn.back(a, g[a][None, :])[0] for a in range(dyn.nA)])
-    v = alphas @ b
-    top = int(np.argmax(v))
-    return alphas[top], top, float(v[top]), W, best[top]
+    top = int(np.argmax(dyn.R @ b + dyn.gamma * W.sum(axis=1)))
+    g = np.einsum("os,os->s", Gamma[best[top]], dyn.ZT[top])  # Σ_o Z[a, s', o] Γ[k*(a, o), s']
+    alpha = dyn.back(top, g[None, :])[0]
+    return alpha, top, float(alpha @ b), W, best[top]
 
 
 def values(B: np.ndarray, Gamma: np.ndarray) -> np.ndarray:

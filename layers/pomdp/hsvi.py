@@ -76,7 +76,13 @@ def clean(B: np.ndarray) -> np.ndarray:
 
 
 class Upper:
-    """The sawtooth upper bound over the FIB corners, capped by the FIB itself (module doc)."""
+    """The sawtooth upper bound over the FIB corners, capped by the FIB itself (module doc).
+
+    Queries may come restricted to sorted columns ``cols`` (the states their beliefs can have,
+    as :meth:`layers.pomdp.backup.Dynamics.local_successors` gives them): then only the points
+    whose support lies in ``cols`` can lower U, found by each point's first and last state and
+    its support size.
+    """
 
     def __init__(self, fib: np.ndarray, capacity: int) -> None:
         self.F = fib
@@ -85,31 +91,50 @@ class Upper:
         self.P = np.empty((capacity, S))
         self.v = np.empty(capacity)
         self.d = np.empty(capacity)  # v_i − b_i · c (≤ 0)
+        self.lo = np.empty(capacity, dtype=np.int64)  # first and last state of supp(b_i), its size
+        self.hi = np.empty(capacity, dtype=np.int64)
+        self.nz = np.empty(capacity, dtype=np.int64)
         self.n = 0
         self.index: dict[bytes, int] = {}
 
-    def values(self, Bq: np.ndarray, *, skip_self: bool = False) -> np.ndarray:
-        """U(b) for every row of Bq (M, S). ``skip_self`` leaves out point i at query i (pruning).
+    def values(self, Bq: np.ndarray, cols: np.ndarray | None = None, *, skip_self: bool = False) -> np.ndarray:
+        """U(b) for every row of Bq (M, S), or (M, len(cols)) over ``cols``. ``skip_self`` leaves
+        out point i at query i (pruning; full rows only).
 
         λ_i(b) = 1 / max_s b_i(s) · w(s) with w = 1/b on supp(b) and 1e300 elsewhere, which is
         min over supp(b_i) of b / b_i, or (below 1e-280, then set to 0) b_i leaves supp(b).
         """
         Bq = np.atleast_2d(Bq)
-        return self.refine(Bq, self.cap(Bq), skip_self=skip_self)
+        return self.refine(Bq, self.cap(Bq, cols), cols, skip_self=skip_self)
 
-    def cap(self, Bq: np.ndarray) -> np.ndarray:
+    def cap(self, Bq: np.ndarray, cols: np.ndarray | None = None) -> np.ndarray:
         """min(FIB(b), b · c): the bound before the points, cheap (A·S per belief)."""
-        return np.minimum((Bq @ self.F.T).max(axis=1), Bq @ self.c)
+        if cols is None:
+            return np.minimum((Bq @ self.F.T).max(axis=1), Bq @ self.c)
+        return np.minimum((Bq @ self.F[:, cols].T).max(axis=1), Bq @ self.c[cols])
 
-    def refine(self, Bq: np.ndarray, out: np.ndarray, *, skip_self: bool = False) -> np.ndarray:
-        """min(out, sawtooth over the points) for every row of Bq, given out = cap(Bq)."""
+    def refine(self, Bq: np.ndarray, out: np.ndarray, cols: np.ndarray | None = None, *,
+               skip_self: bool = False) -> np.ndarray:
+        """min(out, sawtooth over the points) for every row of Bq, given out = cap(Bq, cols)."""
         if self.n == 0:
             return out
-        P, d = self.P[:self.n], self.d[:self.n]
+        n = self.n
+        if cols is None:
+            P, d, c = self.P[:n], self.d[:n], self.c
+        else:
+            pts = np.flatnonzero((self.lo[:n] >= cols[0]) & (self.hi[:n] <= cols[-1]) & (self.d[:n] < -1e-12))
+            if pts.size == 0:
+                return out
+            P = self.P[pts[:, None], cols[None, :]]
+            inside = np.count_nonzero(P, axis=1) == self.nz[pts]  # supp(b_i) within cols
+            P, d, c = P[inside], self.d[pts[inside]], self.c[cols]
+            if d.size == 0:
+                return out
         M, S = Bq.shape
+        K = P.shape[0]
         with np.errstate(divide="ignore"):
             w = np.where(Bq > 0.0, 1.0 / Bq, 1e300)
-        outside = P @ (Bq <= 0.0).T.astype(float)  # (n, M): mass of b_i outside supp(query)
+        outside = P @ (Bq <= 0.0).T.astype(float)  # (K, M): mass of b_i outside supp(query)
         cand = (outside == 0.0) & (d < -1e-12)[:, None]
         if skip_self:
             np.fill_diagonal(cand, False)
@@ -118,9 +143,9 @@ class Upper:
             return out
         best = np.zeros(M)
         if count > 0.25 * cand.size:  # most pairs count: one broadcast over (queries, points, S)
-            step = max(1, BLOCK_ELEMENTS // max(1, self.n * S))
+            step = max(1, BLOCK_ELEMENTS // max(1, K * S))
             for lo in range(0, M, step):
-                top = (w[lo:lo + step, None, :] * P[None, :, :]).max(axis=2)  # (m, n)
+                top = (w[lo:lo + step, None, :] * P[None, :, :]).max(axis=2)  # (m, K)
                 lam = np.where(cand[:, lo:lo + step].T, 1.0 / top, 0.0)
                 best[lo:lo + step] = np.minimum(0.0, (lam * d[None, :]).min(axis=1))
         else:
@@ -130,7 +155,7 @@ class Upper:
                 p, m = pi[lo:lo + step], mi[lo:lo + step]
                 lam = 1.0 / (P[p] * w[m]).max(axis=1)
                 np.minimum.at(best, m, lam * d[p])
-        return np.minimum(out, Bq @ self.c + best)
+        return np.minimum(out, Bq @ c + best)
 
     def add(self, b: np.ndarray, v: float) -> bool:
         """Record U(b) ≤ v; True if the bound went down at b."""
@@ -142,7 +167,8 @@ class Upper:
                 self.d[i] = v - b @ self.c
                 return True
             return False
-        if v >= float(self.values(b)[0]) - 1e-12:
+        sup = np.flatnonzero(b)
+        if v >= float(self.values(b[sup], sup)[0]) - 1e-12:
             return False
         if self.n == self.P.shape[0]:
             self.prune()
@@ -150,6 +176,7 @@ class Upper:
                 return False
         i = self.n
         self.P[i], self.v[i], self.d[i] = b, v, v - b @ self.c
+        self.lo[i], self.hi[i], self.nz[i] = sup[0], sup[-1], sup.size
         self.index[key] = i
         self.n += 1
         return True
@@ -167,6 +194,7 @@ class Upper:
     def _keep(self, rows: np.ndarray) -> None:
         k = rows.size
         self.P[:k], self.v[:k], self.d[:k] = self.P[rows], self.v[rows], self.d[rows]
+        self.lo[:k], self.hi[:k], self.nz[:k] = self.lo[rows], self.hi[rows], self.nz[rows]
         self.n = k
         self.index = {np.round(self.P[i], 12).tobytes(): i for i in range(k)}
 
@@ -205,11 +233,14 @@ class Search:
     def node(self, b: np.ndarray, *, update: bool = True) -> dict:
         """Bounds and Q-values at b (and, if ``update``, a backup of both bounds there).
 
-        Returns p (A, O) = P(o | b, a), the successors' beliefs ``succ`` (A, O, S), their
-        bounds U, L (A, O), the Q-values Qu, Ql (A,), and U(b), L(b) after the update.
+        Returns p (A, O) = P(o | b, a), the successors' beliefs ``succ`` (A, O, C) over the
+        states ``cols`` (C of them, all states for a dense model; :meth:`successor` gives one
+        as a full belief), their bounds U, L (A, O), the Q-values Qu, Ql (A,), and U(b), L(b)
+        after the update.
         """
         dyn = self.dyn
-        J = dyn.successors(b)
+        J, cols = dyn.local_successors(b)
+        where = None if cols.size == dyn.nS else cols
         p = J.sum(axis=2)
         ok = p > 0.0
         succ = np.zeros_like(J)
@@ -217,7 +248,7 @@ class Search:
         # Q_U by branch and bound: the cap bounds the sawtooth from above, so an action whose
         # Q-value under the cap is no better than the best refined one cannot be the maximum.
         U = np.zeros_like(p)
-        U[ok] = self.upper.cap(succ[ok])
+        U[ok] = self.upper.cap(succ[ok], where)
         Rb = dyn.R @ b
         Qu = Rb + self.gamma * (p * U).sum(axis=1)
         best = -math.inf
@@ -225,34 +256,50 @@ class Search:
             if Qu[a] <= best:
                 break
             k = ok[a]
-            U[a, k] = self.upper.refine(succ[a, k], U[a, k])
+            U[a, k] = self.upper.refine(succ[a, k], U[a, k], where)
             Qu[a] = Rb[a] + self.gamma * (p[a] * U[a]).sum()
             best = max(best, Qu[a])
-        alpha, a, va, W, parts = backup_one(dyn, b, J, self.lower.vectors)
+        alpha, a, va, W, parts = backup_one(dyn, b, J, self.lower.vectors, cols)
         L = np.zeros_like(p)
         L[ok] = W[ok] / p[ok]
         Ql = Rb + self.gamma * W.sum(axis=1)
-        lb = float(self.lower.values(b)[0])
+        sup = np.flatnonzero(b)
+        lb = float((self.lower.vectors[:, sup] @ b[sup]).max())
         if update:
             if va > lb + 1e-12:
                 self.lower.add(alpha, a, parts)
                 lb = va
             self.upper.add(b, float(Qu.max()))
-            self.remember(succ[int(np.argmax(Qu))][ok[int(np.argmax(Qu))]])
-            self.remember(succ[int(np.argmax(Ql))][ok[int(np.argmax(Ql))]])
-        ub = max(float(self.upper.values(b)[0]), lb)
-        return {"p": p, "succ": succ, "U": U, "L": L, "Qu": Qu, "Ql": Ql, "ub": ub, "lb": lb}
+            for q in (Qu, Ql):
+                k = int(np.argmax(q))
+                self.remember(succ[k][ok[k]], where)
+        ub = max(float(self.upper.values(b[sup], sup)[0]), lb)
+        return {"p": p, "succ": succ, "cols": cols, "U": U, "L": L, "Qu": Qu, "Ql": Ql, "ub": ub, "lb": lb}
+
+    def successor(self, info: dict, a: int, o: int) -> np.ndarray:
+        """τ(b, a, o) as a full belief (S,), from what :meth:`node` returned at b."""
+        out = np.zeros(self.m.n_states)
+        out[info["cols"]] = info["succ"][a, o]
+        return out
+
+    def meta(self) -> dict:
+        """What the search did beyond its trials, for the policy's meta."""
+        return {"sweeps": self.sweeps}
 
     def bounds_at_start(self) -> tuple[float, float]:
         b0 = self.m.initial
         lb = float(self.lower.values(b0)[0])
         return lb, max(float(self.upper.values(b0)[0]), lb)
 
-    def remember(self, B: np.ndarray) -> None:
-        """Add beliefs to the pool (once each, while there is room)."""
+    def remember(self, B: np.ndarray, cols: np.ndarray | None = None) -> None:
+        """Add beliefs to the pool (once each, while there is room); rows over ``cols`` if given."""
         for b in B:
             if self.pool_n == self.pool.shape[0]:
                 return
+            if cols is not None:
+                full = np.zeros(self.m.n_states)
+                full[cols] = b
+                b = full
             key = np.round(b, 9).tobytes()
             if key not in self.pool_keys:
                 self.pool_keys.add(key)
@@ -386,7 +433,7 @@ class Search:
             if info["p"][a, o] <= 0.0:
                 break
             path.append(b)
-            b = info["succ"][a, o]
+            b = self.successor(info, a, o)
         for b in reversed(path):
             if self.clock.expired():
                 break  # the updates on the way back only tighten the bounds: safe to skip
@@ -422,7 +469,7 @@ def run(
     lower, upper = search.bounds_at_start()
     vectors, actions = search.lower.policy()
     return solution(m, vectors, actions, solver=who, upper=upper, iterations=iteration,
-                    beliefs=search.upper.n, clock=clock, interrupted=interrupted, sweeps=search.sweeps)
+                    beliefs=search.upper.n, clock=clock, interrupted=interrupted, **search.meta())
 
 
 def solve(

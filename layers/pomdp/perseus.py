@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import logging
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -75,18 +76,24 @@ def _unique(B: np.ndarray) -> np.ndarray:
     return B[np.sort(first)]
 
 
-def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, batch: int) -> tuple[float, int]:
+def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, batch: int,
+          keep: np.ndarray | None = None, expired: Callable[[], bool] | None = None) -> tuple[float, int]:
     """One Perseus stage on ``low`` in place; returns (largest gain on B, backups done).
 
     The new vectors join Γ as they are made (so later backups of the stage can use them); at the
-    end Γ is pruned to the maxima on B, which are at least V_n everywhere on B, and the vectors
-    the kept ones are made of stay in the policy (:class:`layers.pomdp.backup.Lower`).
+    end Γ is pruned to the maxima on B (and on the beliefs ``keep``, when another solver shares
+    Γ), which are at least V_n everywhere on B, and the vectors the kept ones are made of stay in
+    the policy (:class:`layers.pomdp.backup.Lower`). When ``expired()`` says so the stage stops
+    early (the values on B have still not gone down) and the gain is reported as infinite.
     """
     V = low.values(B)
     cur = np.full(B.shape[0], -np.inf)
     left = np.arange(B.shape[0])
     done = 0
     while left.size:
+        if expired is not None and expired():
+            low.prune(B if keep is None else np.vstack([B, keep]))
+            return math.inf, done
         k = max(1, min(batch, left.size // 20))
         idx = rng.choice(left, size=k, replace=False)
         bk = backup(dyn, B[idx], low.vectors)
@@ -97,7 +104,7 @@ def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, ba
             cur[left] = np.maximum(cur[left], (B[left] @ bk.vectors[good].T).max(axis=1))
         cur[idx] = np.maximum(cur[idx], V[idx])  # where the backup is worse, the old vector stays
         left = left[cur[left] < V[left]]
-    low.prune(B)
+    low.prune(B if keep is None else np.vstack([B, keep]))
     return float(np.max(cur - V)), done
 
 

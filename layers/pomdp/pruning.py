@@ -35,6 +35,7 @@ ended by themselves).
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import time
@@ -139,6 +140,7 @@ def _reachable(
     policy, and what was simulated (module doc, 2)."""
     kept = np.zeros(len(G), dtype=bool)
     kept[first_max(m.initial[None, :], G)] = True
+    known: dict[bytes, int] = {}  # first maximiser of each belief met before, by digest (runs revisit many)
     beliefs, missing, done = 0, 0, 0
     for done in range(1, rounds + 1):
         before = kept.copy()  # a round counts the beliefs whose first maximiser it had to add
@@ -146,7 +148,16 @@ def _reachable(
 
         def choose(t: int, B) -> np.ndarray:
             nonlocal beliefs, missing
-            k = first_max(B, G)
+            if not isinstance(B, np.ndarray):  # a csr batch (large sparse model): products are cheap
+                k = first_max(B, G)
+                keys = None
+            else:
+                keys = [hashlib.blake2b(row.tobytes(), digest_size=16).digest() for row in B]
+                k = np.array([known.get(key, -1) for key in keys], dtype=np.int64)
+            new = np.flatnonzero(k < 0)
+            if new.size and keys is not None:
+                k[new] = first_max(B[new], G)
+                known.update(zip((keys[i] for i in new), k[new].tolist()))
             beliefs += len(k)
             missing += int(np.count_nonzero(~before[k]))
             kept[k] = True

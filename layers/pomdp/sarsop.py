@@ -116,7 +116,7 @@ class Sarsop(Search):
             L_hat = (L1 - rb - g * rest_L) / (g * p[o])
             U_hat = (U1 - rb - g * rest_U) / (g * p[o])
             path.append(b)
-            b = info["succ"][a, o]
+            b = self.successor(info, a, o)
         for b in reversed(path):
             if self.clock.expired():
                 break  # the updates on the way back only tighten the bounds: safe to skip

@@ -18,7 +18,7 @@ from typing import Callable
 
 import numpy as np
 
-from layers.pomdp import bounds, exact, hsvi, mdp, pbvi, perseus, pruning, sarsop
+from layers.pomdp import bounds, exact, hsvi, hybrid, mdp, pbvi, perseus, pruning, sarsop
 from layers.pomdp.model import ModelError, Pomdp, suggest
 from layers.pomdp.policy import AlphaPolicy
 
@@ -127,11 +127,16 @@ SOLVERS: dict[str, tuple[Callable[[Pomdp, Limits], Solved], str]] = {
     "perseus": (_point_based(perseus), "randomised point-based backups (Spaan, Vlassis 2005)"),
     "hsvi": (_point_based(hsvi), "heuristic search value iteration, HSVI2 (Smith, Simmons 2005)"),
     "sarsop": (_point_based(sarsop), "optimally reachable belief sampling, SARSOP (Kurniawati, Hsu, Lee 2008)"),
+    "hybrid": (_point_based(hybrid), "SARSOP's search and Perseus's backups sharing one lower bound, "
+               "time shared by what each earns (the default)"),
     "exact": (_exact, "incremental pruning (Cassandra, Littman, Zhang 1997), exact; --horizon H for H steps"),
 }
 
 
 VALUE_ITERATION = ("qmdp", "mdp", "fib", "blind")
+
+DEFAULT = "hybrid"
+"""The solver of ``layers solve MODEL`` and of the reasoner when none is named."""
 
 
 def default_precision(solver: str) -> float:
