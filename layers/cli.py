@@ -24,8 +24,9 @@ import numpy as np  # noqa: E402
 log = logging.getLogger("layers")
 
 EPILOG_SOLVE = """example:
-  layers solve kb/models/tiger.pomdp --solver qmdp --out tiger.npz
-  layers solve Hallway2.pomdp --solver fib --time-limit 10 --json
+  layers solve kb/models/tiger.pomdp --out tiger.npz          (the default solver, hybrid)
+  layers solve Hallway2.pomdp --time-limit 10 --json
+  layers solve kb/models/tiger.pomdp --solver qmdp --out tiger-qmdp.npz
 """
 EPILOG_EVALUATE = """example:
   layers evaluate kb/models/tiger.pomdp tiger.npz --runs 5000 --horizon 100 --seed 1
@@ -88,6 +89,7 @@ class _Progress:
 def cmd_solve(args: argparse.Namespace) -> int:
     from layers.pomdp import solvers
 
+    args.solver = args.solver or solvers.DEFAULT
     if args.solver not in solvers.SOLVERS:
         from layers.pomdp.model import suggest
 
@@ -111,6 +113,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     elapsed = time.perf_counter() - t1
     if args.out:
         _write_policy(result.policy, args.out, model, result.lower, result.upper)
+    compact = result.policy.meta.get("compact") or {}
     summary = {
         "model": args.model,
         "solver": args.solver,
@@ -121,6 +124,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
         "upper": result.upper,
         "time_s": round(elapsed, 6),
         "alpha_vectors": len(result.policy),
+        "alpha_vectors_solved": compact.get("from", len(result.policy)),
+        "compact_s": compact.get("time_s"),
         "policy": args.out,
         "value": result.policy.value(model.initial),
         "bound": result.policy.meta.get("bound"),
@@ -133,6 +138,9 @@ def cmd_solve(args: argparse.Namespace) -> int:
         print(f"{args.solver}: lower {fmt(result.lower)}, upper {fmt(result.upper)} at the initial belief, "
               f"{len(result.policy)} alpha vectors, {elapsed:.2f} s"
               + ("" if summary["converged"] in (None, True) else " (stopped before converging)"))
+        if compact:
+            print(f"  compacted from {compact['from']} vectors in {compact['time_s']:.2f} s (included above): the "
+                  f"first maxima at {compact['beliefs']} beliefs of {compact['rounds']} rounds of simulated runs")
         if args.out:
             print(f"policy written to {args.out}")
     return 0
@@ -218,7 +226,8 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Solve MODEL with a solver: " + "; ".join(
                            f"{k}: {d}" for k, (_, d) in solvers.SOLVERS.items()))
     s.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file or a kb scenario directory")
-    s.add_argument("--solver", required=True, metavar="NAME", help=f"one of: {', '.join(solvers.SOLVERS)}")
+    s.add_argument("--solver", default=None, metavar="NAME",
+                   help=f"one of: {', '.join(solvers.SOLVERS)} (default: {solvers.DEFAULT})")
     s.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="stop after SEC seconds")
     s.add_argument("--precision", type=float, default=None, metavar="EPS",
                    help="stop when upper - lower at the initial belief is below EPS (default: 1e-6 for the "

@@ -32,6 +32,18 @@ def test_solve_json_reports_honest_bounds_around_the_optimum(capsys, tmp_path):
     assert r["policy"] == str(out) and out.exists()
 
 
+def test_solve_without_a_solver_runs_the_default_and_writes_a_compact_policy(capsys, tmp_path):
+    from layers.pomdp import policy_file
+
+    out = tmp_path / "tiger.npz"
+    r = run_json(capsys, "solve", TIGER, "--out", str(out), "--json")
+    assert r["solver"] == "hybrid"
+    assert 19.3711 - 1e-3 <= r["lower"] <= 19.3711 + 1e-3 <= r["upper"] + 1e-3 and r["upper"] - r["lower"] < 1e-3
+    assert r["alpha_vectors"] <= 10 < 100 < r["alpha_vectors_solved"] and r["compact_s"] > 0
+    p = policy_file.load(out)
+    assert len(p) == r["alpha_vectors"] and p.value([0.5, 0.5]) == r["lower"] == p.meta["lower"]
+
+
 def test_evaluate_json_of_a_written_policy(capsys, tmp_path):
     out = tmp_path / "tiger.policy"
     run_json(capsys, "solve", TIGER, "--solver", "qmdp", "--out", str(out), "--json")

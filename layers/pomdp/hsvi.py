@@ -29,7 +29,7 @@ Engineering beyond the paper (each an option of :class:`Search`, passed through 
 - Q_U by branch and bound: an action's Q-value under the cheap cap (FIB, corners) bounds its
   sawtooth Q-value from above, so the sawtooth is only evaluated for actions that can still win.
 - Batched sweeps: after each trial, the lower bound is backed up at every stored belief plus
-  ``sweep_size`` beliefs drawn from a pool of successors met on the way (under the actions
+  ``sweep_size`` (at most 2·10⁶ / S) beliefs drawn from a pool of successors met on the way (under the actions
   that are greedy for either bound), in one vectorised :func:`layers.pomdp.backup.backup` call,
   for up to ``sweep_share`` of the time; the upper bound likewise at the stored beliefs, for up
   to ``upper_share``. (``sweep_share=0, upper_share=0`` is plain HSVI2, and deterministic.)
@@ -214,7 +214,7 @@ class Search:
         self.rng = rng
         self.shares = (sweep_share, upper_share)
         self.spent = [0.0, 0.0]
-        self.sweep_size = sweep_size
+        self.sweep_size = int(min(sweep_size, max(16, 2e6 // m.n_states)))  # one sweep stays short on big models
         self.sweeps = 0
         self.dyn = Dynamics(m)
         blind = bounds.blind_policy(m, precision=precision, time_limit_s=clock.remaining())
@@ -226,6 +226,7 @@ class Search:
         self.pool_n = 0
         self.pool_keys: set[bytes] = set()
         self.gamma = m.discount
+        self.sweep_tol = precision * (1.0 - m.discount)  # a sweep gaining less than this ends the sweeps
         span = (m.R.max() - m.R.min()) / (1.0 - m.discount)
         self.max_depth = int(min(2000, max(1, math.ceil(math.log(max(precision, 1e-12) / max(span, 1e-12)) / math.log(m.discount)))
                                  if 0 < m.discount < 1 else 1))
@@ -281,6 +282,10 @@ class Search:
         out = np.zeros(self.m.n_states)
         out[info["cols"]] = info["succ"][a, o]
         return out
+
+    def pause(self) -> bool:
+        """Whether a trial should stop going down (and back up what it has): at the time limit."""
+        return self.clock.expired()
 
     def meta(self) -> dict:
         """What the search did beyond its trials, for the policy's meta."""
@@ -366,19 +371,21 @@ class Search:
 
     def sweep(self) -> bool:
         """Back up the lower bound at every stored belief at once (one vectorised call) and keep
-        the vectors that improve it where they were made; True if any did. The beliefs are the
-        stored points and up to ``sweep_size`` drawn from the pool."""
+        the vectors that improve it where they were made; True if one did by more than
+        ``sweep_tol`` (then another sweep may pay). The beliefs are the stored points and up to
+        ``sweep_size`` drawn from the pool."""
         B = self.beliefs(pool=True, sample=self.sweep_size)
         bk = backup(self.dyn, B, self.lower.vectors)
-        better = np.flatnonzero(bk.values > self.lower.values(B) + 1e-9)
+        gain = bk.values - self.lower.values(B)
+        better = np.flatnonzero(gain > 1e-9)
         self.lower.add_many(bk.vectors[better], bk.actions[better], bk.refs[better])
         if self.lower.full():
             self.prune_lower(B)
-        return better.size > 0
+        return better.size > 0 and float(gain.max()) > self.sweep_tol
 
     def sweep_upper(self) -> bool:
         """Back up the upper bound at every stored belief (values from the current U, then all
-        stored at once); True if it went down somewhere."""
+        stored at once); True if it went down somewhere by more than ``sweep_tol``."""
         B = self.beliefs()
         dyn = self.dyn
         N, S = B.shape
@@ -411,17 +418,17 @@ class Search:
                 done[rows, a[rows]] = True
                 best[rows] = np.maximum(best[rows], Q[rows, a[rows]])
             new[lo:lo + step] = best
-        changed = False
+        old = self.upper.values(B)
         for b, v in zip(B, new):
-            changed |= self.upper.add(b, float(v))
-        return changed
+            self.upper.add(b, float(v))
+        return float(np.max(old - np.minimum(old, new))) > self.sweep_tol
 
     def trial(self, eps: float) -> int:
         """One HSVI trial from b_0 (module doc); returns its depth."""
         path = []
         b = self.m.initial
         for t in range(self.max_depth):
-            if self.clock.expired():
+            if self.pause():
                 break
             info = self.node(b)
             threshold = eps * self.gamma ** (-t)

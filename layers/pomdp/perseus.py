@@ -28,6 +28,7 @@ b_0. Stopping: time limit, gap below ``precision``, Ctrl-C (returns the policy s
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 from typing import Callable
@@ -72,8 +73,16 @@ def explore(
 
 
 def _unique(B: np.ndarray) -> np.ndarray:
-    _, first = np.unique(np.round(B, 12), axis=0, return_index=True)
-    return B[np.sort(first)]
+    """The rows of B, each once (equal to 12 decimals), in their first order (by digest: a sort
+    of rows of ten thousand entries would take longer than the exploration that made them)."""
+    seen: set[bytes] = set()
+    first = []
+    for i, row in enumerate(np.round(B, 12)):
+        key = hashlib.blake2b(row.tobytes(), digest_size=16).digest()
+        if key not in seen:
+            seen.add(key)
+            first.append(i)
+    return B[first]
 
 
 def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, batch: int,

@@ -94,7 +94,7 @@ class Sarsop(Search):
         path = []
         g = self.gamma
         for t in range(self.max_depth):
-            if self.clock.expired():
+            if self.pause():
                 break
             info = self.node(b)
             lb, ub = info["lb"], info["ub"]

@@ -41,8 +41,9 @@ ENV = "LAYERS_CACHE"
 
 DEFAULT_CACHE = Path("~/.cache/layers/policies")
 
-POINT_BASED = ("sarsop", "hsvi", "perseus", "pbvi")
-"""Point-based solvers, best first; the default solver is the first registered one, else ``fib``."""
+POINT_BASED = (solvers.DEFAULT, "sarsop", "hsvi", "perseus", "pbvi")
+"""Point-based solvers, best first (``layers solve``'s default first); the reasoner's default
+solver is the first registered one, else ``fib``."""
 
 SOURCES = ("file", "cache", "kb", "solved")
 """Where a policy came from (the reasoner adds "improved" for one swapped in by --improve)."""

@@ -40,6 +40,7 @@ def test_default_solver_prefers_point_based_ones():
     assert ps.default_solver({"fib": 1, "qmdp": 1}) == "fib"
     assert ps.default_solver({"fib": 1, "pbvi": 1, "hsvi": 1}) == "hsvi"
     assert ps.default_solver({"sarsop": 1, "pbvi": 1}) == "sarsop"
+    assert ps.default_solver() == solvers.DEFAULT == "hybrid"  # the one `layers solve MODEL` runs
 
 
 def test_save_records_the_fingerprint_and_loads_back_exactly(tmp_path):
