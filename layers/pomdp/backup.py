@@ -155,12 +155,18 @@ def _best(dyn: Dynamics, P: np.ndarray, a: int, Gamma: np.ndarray) -> np.ndarray
     """k*(n, o) = argmax_k (P[n] ⊙ Z[a][:, o]) · Γ_k for predicted beliefs P (N, S'): (N, O).
 
     Dense P: the successors J (N, O, S') times Γᵀ, over the columns in P's support. Sparse P
-    (beliefs of large sparse models): P as csr times M[s', (o, k)] = Z[a, s', o] Γ_k(s'), built
-    for a block of vectors at a time, which costs nnz(P)·O·K instead of N·O·S·K.
+    (beliefs of large sparse models, in batches large enough to pay for M): P as csr times
+    M[s', (o, k)] = Z[a, s', o] Γ_k(s'), built for a block of vectors at a time, which costs
+    (S + nnz(P))·O·K instead of N·O·|support|·K.
     """
     N, S = P.shape
     O, K = dyn.nO, Gamma.shape[0]
-    if N > 1 and np.count_nonzero(P) <= 0.1 * P.size:
+    nnz = np.count_nonzero(P)
+    cols = _support(P, S)
+    width = S if isinstance(cols, slice) else cols.size
+    # the csr product costs building M (S·O·K, elementwise: about 5 times a BLAS flop) and
+    # nnz·O·K; the dense one N·O·width·K in BLAS
+    if N > 1 and nnz <= 0.1 * P.size and 5 * S + nnz < N * width:
         Ps = sp.csr_array(P)
         kb = max(1, BLOCK_ELEMENTS // max(1, S * O, N * O))
         best = np.zeros((N, O), dtype=np.int64)
@@ -175,7 +181,6 @@ def _best(dyn: Dynamics, P: np.ndarray, a: int, Gamma: np.ndarray) -> np.ndarray
             best[up], top[up] = k0 + arg[up], val[up]
         return best
     J = P[:, None, :] * dyn.ZT[a][None, :, :]  # (N, O, S')
-    cols = _support(P, S)
     vals = J[:, :, cols].reshape(N * O, -1) @ Gamma[:, cols].T  # (N·O, K)
     return np.argmax(vals, axis=1).reshape(N, O)
 

@@ -48,7 +48,6 @@ from __future__ import annotations
 import inspect
 import logging
 import math
-import time
 
 import numpy as np
 
@@ -283,6 +282,11 @@ class Search:
         out[info["cols"]] = info["succ"][a, o]
         return out
 
+    def effort(self) -> float:
+        """What the sweeps' shares are shares of: the seconds since the solve started (the
+        hybrid solver counts backups instead, so that a seed gives one run)."""
+        return self.clock.elapsed()
+
     def pause(self) -> bool:
         """Whether a trial should stop going down (and back up what it has): at the time limit."""
         return self.clock.expired()
@@ -342,14 +346,14 @@ class Search:
             self.roll()
         for which, sweep in ((0, self.sweep), (1, self.sweep_upper)):
             for _ in range(50):
-                if self.shares[which] <= 0 or self.spent[which] > self.shares[which] * self.clock.elapsed():
+                if self.shares[which] <= 0 or self.spent[which] > self.shares[which] * self.effort():
                     break
                 if self.clock.expired():
                     return
-                start = time.perf_counter()
+                start = self.effort()
                 changed = sweep()
                 self.sweeps += 1
-                self.spent[which] += time.perf_counter() - start
+                self.spent[which] += self.effort() - start
                 if not changed:
                     break
         if self.lower.full():

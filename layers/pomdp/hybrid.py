@@ -8,18 +8,29 @@ b_0 (``n_beliefs``, grown by runs of the current policy when the values on B_P h
 up to ``max_beliefs``, as in :mod:`layers.pomdp.perseus`).
 
 Why both. Randomised backups over broadly explored beliefs lift L(b_0) soonest on problems with
-many observations and long paths through a dense belief space (Hallway, Hallway2: 0.95 after
-1 s on Hallway, where SARSOP has 0.89); upper-bound-guided trials find the few rewarding paths
-that random walks never take (RockSample, TagAvoid). Which one pays is measured, not guessed:
-they take turns (a trial stops going down when Perseus is owed a slice of time, and backs up
-its path; Perseus stages then run until they have had their share), the share being
+many observations and long paths through a dense belief space: a trial follows one observation
+of many at each step, so it covers a thin slice of the reachable beliefs (Hallway, Hallway2:
+Perseus has 0.95 after 1 s on Hallway, where SARSOP has 0.89). Upper-bound-guided trials find
+the few rewarding paths that random walks never take (RockSample, TagAvoid), and there a
+batched backup of a belief over all S states costs more than a trial node. So Perseus gets a
+share of the work when both hold,
 
-    share = clip(r_P / (r_P + r_T), ``min_share``, 1 − ``min_share``),
-    r_X = (gain of L(b_0) while X ran) / (time X took),
+    share = ``perseus_share`` (0.75)  if O ≥ ``wide`` (8) and A·O·S / BATCH_COST < 1/4,
+    share = 0 (Perseus off: SARSOP's trials and sweeps alone)  otherwise,
 
-the trials' time and gain being everything else (``FIRST_SHARE`` until both have run), counted from the
-end of the preparation (matrices, blind and FIB bounds). Perseus stops when B_P is full and
-converged.
+the lower-bound sweeps of :meth:`Search.maintain` taking ``sweep_share`` of the work (0.1 where
+Perseus runs, whose stages are sweeps too; SARSOP's 0.4 elsewhere),
+
+and the two take turns: a trial that has had a slice of work stops going down when Perseus is
+owed more than a slice, and backs up its path; Perseus stages then run until they have had their
+share. (A share that followed the gain of L(b_0) per unit of work was tried and starved Perseus:
+its first stages lift the values on B_P well before they reach b_0.) Work is counted, not timed,
+so that one seed gives one run whatever the machine's load: a trial node is one unit, a belief
+backed up in a batch (Perseus's stages, the sweeps) A·O·S / ``BATCH_COST`` units (a batched
+backup handles all S states of each belief, a node mostly Python overhead and the states its
+successors reach; measured on Hallway, Hallway2, TagAvoid, RockSample_5_7 and _7_8 the ratio is
+0.09, 0.13, 1.5, 0.6 and 4.4, which this follows within a factor of 1.6). A slice is a tenth of
+the work so far, at least 20 units. Perseus stops when B_P is full and converged.
 
 Bounds: every vector is the value of a conditional plan and the vectors that kept ones are made
 of stay in the policy (:class:`layers.pomdp.backup.Lower`), whichever part made them; pruning
@@ -32,7 +43,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 
 import numpy as np
 
@@ -44,90 +54,96 @@ from layers.pomdp.sarsop import Sarsop
 
 log = logging.getLogger(__name__)
 
-FIRST_SHARE = 0.25
-"""Perseus's share until both it and the trials have run (then what each earned decides)."""
+BATCH_COST = 8e4
+"""A·O·S / BATCH_COST is the work of backing up one belief in a batch, in trial nodes (module doc)."""
 
 
 class Hybrid(Sarsop):
     """SARSOP's search state with Perseus stages on B_P in :meth:`maintain` (module doc)."""
 
     def __init__(self, m: Pomdp, clock: Anytime, precision: float, *, rng: np.random.Generator, bins: int = 5,
-                 delta: float = 0.0, sweep_share: float = 0.1, upper_share: float = 0.1, sweep_size: int = 512,
+                 delta: float = 0.0, sweep_share: float | None = None, upper_share: float = 0.1, sweep_size: int = 512,
                  relative_target: float = 0.0, rollouts: int = 0, n_beliefs: int | None = None,
                  max_beliefs: int | None = None, batch: int = 16, explore_epsilon: float = 0.3,
-                 min_share: float = 0.05) -> None:
+                 perseus_share: float = 0.75, wide: int = 8) -> None:
+        batched = max(0.02, m.n_actions * m.n_observations * m.n_states / BATCH_COST)
+        on = batched < 0.25 and m.n_observations >= wide
+        if sweep_share is None:  # Perseus's stages are the lower-bound sweeps where it runs
+            sweep_share = 0.1 if on else 0.4
         super().__init__(m, clock, precision, rng=rng, bins=bins, delta=delta, sweep_share=sweep_share,
                          upper_share=upper_share, sweep_size=sweep_size, relative_target=relative_target,
                          rollouts=rollouts)
         n = n_beliefs if n_beliefs is not None else int(min(1000, max(100, 2e6 // m.n_states)))
         self.n_beliefs, self.max_beliefs = n, (max_beliefs if max_beliefs is not None else 5 * n)
-        self.B = _unique(np.vstack([m.initial[None, :], explore(m, n - 1, rng)]))
-        self.batch, self.explore_epsilon, self.min_share = batch, explore_epsilon, min_share
+        self.batch, self.explore_epsilon = batch, explore_epsilon
         self.tol = precision * (1.0 - m.discount) / m.discount if m.discount > 0 else math.inf
-        self.perseus_time = 0.0
-        self.perseus_gain = 0.0
-        self.trial_gain = 0.0
+        self.batched = batched
+        self.work = 0.0  # trial nodes + batched · beliefs backed up in batches (module doc)
+        self.perseus_work = 0.0
         self.stages = 0
-        self.perseus_done = False
-        self._trial_start = self.bounds_at_start()[0]
-        self.t0 = clock.elapsed()  # the search's own time starts after the matrices and initial bounds
+        self.perseus_share = float(perseus_share) if on else 0.0
+        self.perseus_done = self.perseus_share <= 0.0
+        self.B = m.initial[None, :] if self.perseus_done else \
+            _unique(np.vstack([m.initial[None, :], explore(m, n - 1, rng)]))
+        self._trial_work = 0.0
 
-    def searched(self) -> float:
-        return self.clock.elapsed() - self.t0
+    def effort(self) -> float:
+        return self.work
+
+    def node(self, b: np.ndarray, *, update: bool = True) -> dict:
+        self.work += 1.0
+        return super().node(b, update=update)
+
+    def sweep(self) -> bool:
+        self.work += self.batched * (1 + self.upper.n + min(self.pool_n, self.sweep_size))
+        return super().sweep()
+
+    def sweep_upper(self) -> bool:
+        self.work += self.batched * (1 + self.upper.n)
+        return super().sweep_upper()
 
     def owed(self) -> float:
-        """Seconds of Perseus's share not yet taken."""
-        return self.share() * self.searched() - self.perseus_time
+        """Work of Perseus's share not yet done."""
+        return self.share() * self.work - self.perseus_work
 
     def slice(self) -> float:
-        """A turn: a tenth of the search so far, at least 20 ms."""
-        return max(0.02, 0.1 * self.searched())
+        """A turn: a tenth of the work so far, at least 20 units."""
+        return max(20.0, 0.1 * self.work)
 
     def pause(self) -> bool:
-        """A trial stops going down when Perseus is owed more than a slice of time, so the two
-        take turns within one trial."""
-        return self.clock.expired() or (not self.perseus_done and self.owed() > self.slice())
+        """A trial stops going down when it has had a slice of work and Perseus is owed more
+        than a slice, so the two take turns within a long trial."""
+        if self.clock.expired():
+            return True
+        return not self.perseus_done and self.work - self._trial_work > self.slice() and self.owed() > self.slice()
 
     def share(self) -> float:
-        """Perseus's share of the time (module doc)."""
-        t_trials = self.searched() - self.perseus_time
-        if self.perseus_time <= 0.0 or t_trials <= 0.0:
-            return FIRST_SHARE
-        rp, rt = self.perseus_gain / self.perseus_time, self.trial_gain / t_trials
-        if rp + rt <= 0.0:
-            return FIRST_SHARE
-        return float(np.clip(rp / (rp + rt), self.min_share, 1.0 - self.min_share))
+        """Perseus's share of the work (module doc)."""
+        return self.perseus_share
 
     def trial(self, eps: float) -> int:
         """Perseus's due share first, then one SARSOP trial (which pauses when Perseus is owed)."""
         self.perseus_round()
-        self._trial_start = self.bounds_at_start()[0]
+        self._trial_work = self.work
         return super().trial(eps)
-
-    def maintain(self) -> None:
-        """The trial's sweeps and pruning (:meth:`Search.maintain`), counted as the trial's."""
-        super().maintain()
-        self.trial_gain += self.bounds_at_start()[0] - self._trial_start
 
     def perseus_round(self) -> None:
         """When Perseus is owed more than a slice, its stages until it is owed nothing."""
         if self.perseus_done or self.owed() <= self.slice():
             return
-        now = self.bounds_at_start()[0]
         while not self.perseus_done and not self.clock.expired() and self.owed() > 0.0:
-            start = time.perf_counter()
+            before = self.work
             self.perseus_stage()
-            self.perseus_time += time.perf_counter() - start
-            after = self.bounds_at_start()[0]
-            self.perseus_gain += after - now
-            now = after
+            self.perseus_work += self.work - before
 
     def perseus_stage(self) -> None:
-        """One Perseus stage on B_P (keeping the maxima at the stored beliefs too); when the
-        values on B_P have converged, B_P grows by runs of the current policy (or Perseus ends)."""
-        limit = self.clock.elapsed() + max(0.05, 0.2 * self.searched())  # a stage is not one long wait
-        gain, _ = stage(self.dyn, self.B, self.lower, self.rng, self.batch, keep=self.beliefs(),
-                        expired=lambda: self.clock.expired() or self.clock.elapsed() > limit)
+        """One Perseus stage on B_P (keeping the maxima at the stored beliefs too), at most what
+        Perseus is owed plus a slice; when the values on B_P have converged, B_P grows by runs
+        of the current policy (or Perseus ends)."""
+        budget = (self.owed() + self.slice()) / self.batched  # beliefs
+        gain, done = stage(self.dyn, self.B, self.lower, self.rng, self.batch, keep=self.beliefs(),
+                           expired=lambda: self.clock.expired(), max_backups=int(budget) + 1)
+        self.work += self.batched * done
         self.stages += 1
         if gain >= self.tol:
             return
@@ -143,7 +159,7 @@ class Hybrid(Sarsop):
 
     def meta(self) -> dict:
         return {**super().meta(), "stages": self.stages, "perseus_beliefs": len(self.B),
-                "perseus_time_s": self.perseus_time}
+                "perseus_share": self.perseus_work / max(self.work, 1.0)}
 
     def prune_lower(self, B: np.ndarray) -> None:
         """δ-dominance over B and B_P (SARSOP's pruning, with Perseus's beliefs kept)."""
@@ -161,7 +177,7 @@ def solve(
     **options,
 ) -> Solution:
     """The hybrid solver on ``m`` (dense or sparse); see the module doc. ``options``: those of
-    :class:`Hybrid` (``n_beliefs``, ``max_beliefs``, ``batch``, ``explore_epsilon``,
-    ``min_share``, and SARSOP's ``bins``, ``delta``, ``sweep_share``, ...)."""
+    :class:`Hybrid` (``perseus_share``, ``wide``, ``n_beliefs``, ``max_beliefs``, ``batch``,
+    ``explore_epsilon``, and SARSOP's ``bins``, ``delta``, ``sweep_share``, ...)."""
     return run("hybrid", m, Hybrid, time_limit_s=time_limit_s, precision=precision, rng=rng, progress=progress,
                max_iterations=max_iterations, **options)

@@ -86,21 +86,23 @@ def _unique(B: np.ndarray) -> np.ndarray:
 
 
 def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, batch: int,
-          keep: np.ndarray | None = None, expired: Callable[[], bool] | None = None) -> tuple[float, int]:
+          keep: np.ndarray | None = None, expired: Callable[[], bool] | None = None,
+          max_backups: int | None = None) -> tuple[float, int]:
     """One Perseus stage on ``low`` in place; returns (largest gain on B, backups done).
 
     The new vectors join Γ as they are made (so later backups of the stage can use them); at the
     end Γ is pruned to the maxima on B (and on the beliefs ``keep``, when another solver shares
     Γ), which are at least V_n everywhere on B, and the vectors the kept ones are made of stay in
-    the policy (:class:`layers.pomdp.backup.Lower`). When ``expired()`` says so the stage stops
-    early (the values on B have still not gone down) and the gain is reported as infinite.
+    the policy (:class:`layers.pomdp.backup.Lower`). When ``expired()`` says so, or after
+    ``max_backups`` beliefs have been backed up, the stage stops early (the values on B have
+    still not gone down) and the gain is reported as infinite.
     """
     V = low.values(B)
     cur = np.full(B.shape[0], -np.inf)
     left = np.arange(B.shape[0])
     done = 0
     while left.size:
-        if expired is not None and expired():
+        if (expired is not None and expired()) or (max_backups is not None and done >= max_backups):
             low.prune(B if keep is None else np.vstack([B, keep]))
             return math.inf, done
         k = max(1, min(batch, left.size // 20))
