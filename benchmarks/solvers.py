@@ -14,8 +14,8 @@ lower bound at the same time limit and at 60 s (REFERENCE.md); ``gap60`` is
 (SARSOP LB@60 s − ours) / |SARSOP LB@60 s|.
 
 At the end, for each solver, the side-by-side table: ours (LB, UB) at each limit beside SARSOP's
-LB at 1, 10 and 60 s and UB at 60 s, with ``+`` where our lower bound is at or above SARSOP's
-at that limit, and the UB gap (ours − SARSOP's) / |SARSOP's| at 60 s (the target: within 2 %).
+LB at 1, 10 and 60 s and UB at 60 s, our lower bound marked ``+`` above SARSOP's at that limit,
+``=`` equal to its six printed digits, ``-`` below, and the UB gap (ours − SARSOP's) / |SARSOP's| at 60 s (the target: within 2 %).
 
 BLAS runs single-threaded (set below before numpy loads): the backups multiply small matrices,
 for which OpenBLAS's threads cost more than they give on a shared 2-core machine.
@@ -154,9 +154,18 @@ def main(argv: list[str] | None = None) -> None:
           f"(highest at the start of a solve: {max(x['load'] for x in rows):.2f})")
 
 
+def _mark(ours: float, theirs: float) -> str:
+    """'+' above SARSOP's figure, '=' equal to its six significant digits (REFERENCE.md prints
+    no more), '-' below."""
+    if ours > theirs:
+        return "+"
+    return "=" if float(f"{ours:.6g}") == float(f"{theirs:.6g}") else "-"
+
+
 def side_by_side(name: str, rows: list[dict], problems: list[str], limits: list[float], ref: dict) -> None:
-    """Ours (LB, UB) at each limit beside SARSOP's (REFERENCE.md); '+' where our LB >= SARSOP's."""
-    print(f"\n{name} against SARSOP (REFERENCE.md): lower / upper bound at b_0; '+' = our LB at or above SARSOP's")
+    """Ours (LB, UB) at each limit beside SARSOP's (REFERENCE.md), marked as :func:`_mark` says."""
+    print(f"\n{name} against SARSOP (REFERENCE.md): lower / upper bound at b_0; our LB '+' above SARSOP's, "
+          "'=' equal to its 6 digits, '-' below")
     head = f"{'problem':<22}" + "".join(f" | {'SARSOP LB@' + format(t, 'g'):>13} {'ours LB':>10} {'UB':>9}" for t in limits)
     head += f" | {'SARSOP UB@60':>12} {'UB gap':>7}"
     print(head)
@@ -172,7 +181,7 @@ def side_by_side(name: str, rows: list[dict], problems: list[str], limits: list[
                 line += f" | {'':>13} {'':>10} {'':>9}"
                 continue
             last = got
-            mark = " " if theirs is None else ("+" if got["lower"] >= theirs else "-")
+            mark = " " if theirs is None else _mark(got["lower"], theirs)
             up = "-" if got["upper"] is None else f"{got['upper']:.5g}"
             line += f" | {'-' if theirs is None else format(theirs, '.6g'):>13} {got['lower']:>9.6g}{mark} {up:>9}"
         ub = r.get("ub")

@@ -15,8 +15,11 @@ the few rewarding paths that random walks never take (RockSample, TagAvoid), and
 batched backup of a belief over all S states costs more than a trial node. So Perseus gets a
 share of the work when both hold,
 
-    share = ``perseus_share`` (0.75)  if O ≥ ``wide`` (8) and A·O·S / BATCH_COST < 1/4,
+    share = ``perseus_share`` (0.75)  if A·O·S / BATCH_COST < 1/4 and (O ≥ ``wide`` (8) or S ≤ TINY),
     share = 0 (Perseus off: SARSOP's trials and sweeps alone)  otherwise,
+
+(on a model of a handful of states, TINY, a thousand random beliefs cover the simplex and cost
+next to nothing: network's 7 states reach 293.15 in 1 s with Perseus, 252 with trials alone),
 
 the lower-bound sweeps of :meth:`Search.maintain` taking ``sweep_share`` of the work (0.1 where
 Perseus runs, whose stages are sweeps too; SARSOP's 0.4 elsewhere),
@@ -29,7 +32,8 @@ so that one seed gives one run whatever the machine's load: a trial node is one 
 backed up in a batch (Perseus's stages, the sweeps) A·O·S / ``BATCH_COST`` units (a batched
 backup handles all S states of each belief, a node mostly Python overhead and the states its
 successors reach; measured on Hallway, Hallway2, TagAvoid, RockSample_5_7 and _7_8 the ratio is
-0.09, 0.13, 1.5, 0.6 and 4.4, which this follows within a factor of 1.6). A slice is a tenth of
+0.09, 0.13, 1.5, 0.6 and 4.4, which this follows within a factor of 1.6), and at least 0.1 units
+(the cost of a call, on small models). A slice is a tenth of
 the work so far, at least 20 units. Perseus stops when B_P is full and converged.
 
 Bounds: every vector is the value of a conditional plan and the vectors that kept ones are made
@@ -54,6 +58,9 @@ from layers.pomdp.sarsop import Sarsop
 
 log = logging.getLogger(__name__)
 
+TINY = 16
+"""Models with at most this many states get Perseus whatever their observations (module doc)."""
+
 BATCH_COST = 8e4
 """A·O·S / BATCH_COST is the work of backing up one belief in a batch, in trial nodes (module doc)."""
 
@@ -66,8 +73,8 @@ class Hybrid(Sarsop):
                  relative_target: float = 0.0, rollouts: int = 0, n_beliefs: int | None = None,
                  max_beliefs: int | None = None, batch: int = 16, explore_epsilon: float = 0.3,
                  perseus_share: float = 0.75, wide: int = 8) -> None:
-        batched = max(0.02, m.n_actions * m.n_observations * m.n_states / BATCH_COST)
-        on = batched < 0.25 and m.n_observations >= wide
+        batched = max(0.1, m.n_actions * m.n_observations * m.n_states / BATCH_COST)
+        on = batched < 0.25 and (m.n_observations >= wide or m.n_states <= TINY)
         if sweep_share is None:  # Perseus's stages are the lower-bound sweeps where it runs
             sweep_share = 0.1 if on else 0.4
         super().__init__(m, clock, precision, rng=rng, bins=bins, delta=delta, sweep_share=sweep_share,
