@@ -28,8 +28,10 @@ b_0. Stopping: time limit, gap below ``precision``, Ctrl-C (returns the policy s
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
+from typing import Callable
 
 import numpy as np
 
@@ -71,22 +73,38 @@ def explore(
 
 
 def _unique(B: np.ndarray) -> np.ndarray:
-    _, first = np.unique(np.round(B, 12), axis=0, return_index=True)
-    return B[np.sort(first)]
+    """The rows of B, each once (equal to 12 decimals), in their first order (by digest: a sort
+    of rows of ten thousand entries would take longer than the exploration that made them)."""
+    seen: set[bytes] = set()
+    first = []
+    for i, row in enumerate(np.round(B, 12)):
+        key = hashlib.blake2b(row.tobytes(), digest_size=16).digest()
+        if key not in seen:
+            seen.add(key)
+            first.append(i)
+    return B[first]
 
 
-def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, batch: int) -> tuple[float, int]:
+def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, batch: int,
+          keep: np.ndarray | None = None, expired: Callable[[], bool] | None = None,
+          max_backups: int | None = None) -> tuple[float, int]:
     """One Perseus stage on ``low`` in place; returns (largest gain on B, backups done).
 
     The new vectors join Γ as they are made (so later backups of the stage can use them); at the
-    end Γ is pruned to the maxima on B, which are at least V_n everywhere on B, and the vectors
-    the kept ones are made of stay in the policy (:class:`layers.pomdp.backup.Lower`).
+    end Γ is pruned to the maxima on B (and on the beliefs ``keep``, when another solver shares
+    Γ), which are at least V_n everywhere on B, and the vectors the kept ones are made of stay in
+    the policy (:class:`layers.pomdp.backup.Lower`). When ``expired()`` says so, or after
+    ``max_backups`` beliefs have been backed up, the stage stops early (the values on B have
+    still not gone down) and the gain is reported as infinite.
     """
     V = low.values(B)
     cur = np.full(B.shape[0], -np.inf)
     left = np.arange(B.shape[0])
     done = 0
     while left.size:
+        if (expired is not None and expired()) or (max_backups is not None and done >= max_backups):
+            low.prune(B if keep is None else np.vstack([B, keep]))
+            return math.inf, done
         k = max(1, min(batch, left.size // 20))
         idx = rng.choice(left, size=k, replace=False)
         bk = backup(dyn, B[idx], low.vectors)
@@ -97,7 +115,7 @@ def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, ba
             cur[left] = np.maximum(cur[left], (B[left] @ bk.vectors[good].T).max(axis=1))
         cur[idx] = np.maximum(cur[idx], V[idx])  # where the backup is worse, the old vector stays
         left = left[cur[left] < V[left]]
-    low.prune(B)
+    low.prune(B if keep is None else np.vstack([B, keep]))
     return float(np.max(cur - V)), done
 
 
