@@ -141,7 +141,9 @@ class DriveToPos(SimSkill):
         if last and (self.turning or d < radius):
             self.turning = True
             e = wrap_float(self.goal_yaw - est[2])
-            if abs(e) < 0.03:
+            if abs(e) < 0.03 and d > 1.5 * radius:
+                self.turning = False      # the turn pushed it off (an arm swinging past furniture)
+            elif abs(e) < 0.03:
                 w.drive(0.0, 0.0)
                 return SkillResult(True, "", {"x_m": est[0], "y_m": est[1], "yaw_rad": est[2],
                                               "error_m": d})

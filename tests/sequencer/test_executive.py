@@ -168,8 +168,12 @@ def test_place_reads_the_latest_features_when_it_starts(programs):
     ex.on_belief(belief(0))
     ex.on_features(0, {"location": {"table_b": 0.7, "table_a": 0.3}})
     ex.tick(0)
-    (g,) = goals(ex.decided(0, Choice("place", 0)))
-    assert dict(g.params) == {"location": "table_b"}
+    (g,) = goals(ex.decided(0, Choice("place", 0)))  # first lines up at table B's node ...
+    assert (g.skill, dict(g.params)) == ("DriveToPos", {"target": "table_b"})
+    ex.on_skill(g.goal_id, "succeeded")
+    ex.on_belief(belief(50 * MS))
+    (g,) = goals(ex.tick(50 * MS))                      # ... then puts the cup down there
+    assert (g.skill, dict(g.params)) == ("PlaceObject", {"location": "table_b"})
 
 
 def test_configuration_errors_name_what_is_wrong(programs):

@@ -74,9 +74,19 @@ def test_talk_speaks_while_watching(programs):
 
 
 def test_place_puts_the_cup_where_the_robot_most_likely_is(programs):
+    """At table B (most likely): line up at its node, put the cup down; a place the arm cannot
+    reach (the robot was pushed off its node) lines up and tries once more, then fails."""
     d = Driver(Execution(programs, "place"))
     t = d.tick(0, features=AT_TABLE_B)
-    assert dict(t.commands[0].params) == {"location": "table_b"}
+    assert [(c.skill, dict(c.params)) for c in t.commands] == [("DriveToPos", {"target": "table_b"})]
+    t = d.tick(1 * S, ("to_table/drive/bounded/go", "succeeded"), features=AT_TABLE_B)
+    assert [(c.skill, dict(c.params)) for c in t.commands] == [("PlaceObject", {"location": "table_b"})]
+    t = d.tick(2 * S, ("deliver/steps/put", "failed", "no surface within reach"), features=AT_TABLE_B)
+    assert [(c.skill, dict(c.params)) for c in t.commands] == [("DriveToPos", {"target": "table_b"})]
+    d.tick(3 * S, ("to_table/drive/bounded/go", "succeeded"), features=AT_TABLE_B)
+    t = d.tick(4 * S, ("deliver/steps/put", "failed", "no surface within reach"), features=AT_TABLE_B)
+    assert t.state is State.FAILED and "no surface within reach" in t.reason
+    assert [c.skill for c in d.started] == ["DriveToPos", "PlaceObject"] * 2
 
 
 def test_the_state_machine_serves_a_cup_and_starts_again(programs):

@@ -169,3 +169,28 @@ def test_place_halted_keeps_the_cup():
             w.tick()
         (s,) = srv.cancel("PlaceObject", "p", w.now_ns)
         assert s.state is SkillState.ABORTED and w.state.held >= 0
+
+
+
+def test_pushed_off_its_node_while_turning_the_robot_drives_back_before_it_succeeds():
+    """Counter to table B, cup in hand: at the node the robot turns on the spot to face the
+    table, and the turn may push it back (the arm swings past the table; seen in a 10-minute
+    run, 0.2 m). DriveToPos then drives back onto its node instead of succeeding where the arm
+    cannot reach the table, and PlaceObject puts the cup on it."""
+    with at("counter") as w:
+        srv = skill_server(w)
+        assert run(w, srv, "GraspObject").state is SkillState.SUCCEEDED
+        drive = srv.skills["DriveToPos"]
+        pushed = []
+
+        def push(_):
+            if drive.turning and not pushed:     # backed off 0.2 m (0.4 m/s for 0.5 s)
+                pushed.append(w.true_pose())
+                for _ in range(10):
+                    w.drive(-0.4, 0.0)
+                    w.tick()
+        s = run(w, srv, "DriveToPos", {"target": "table_b"}, on_tick=push)
+        assert pushed and s.state is SkillState.SUCCEEDED, s.reason
+        assert s.values["error_m"] <= 1.5 * 0.12 and abs(w.true_pose()[0] - 6.3) < 0.15
+        s = run(w, srv, "PlaceObject", {"location": "table_b"})
+        assert s.state is SkillState.SUCCEEDED, s.reason
