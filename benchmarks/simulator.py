@@ -15,7 +15,6 @@ import argparse
 import itertools
 import sys
 import time
-from pathlib import Path
 
 from layers.control.skills import SkillGoal
 from sim.skills import skill_server

@@ -40,7 +40,7 @@ from layers.filter.holding import HoldingError, HoldingModel
 from layers.filter.region import RegionMap
 from layers.kb.errors import KbError
 from layers.suggest import suggest
-from layers.kb.scenario import Scenario
+from layers.kb.scenario import ActSource, Scenario
 from layers.kb.space import excluded_grid
 
 log = logging.getLogger(__name__)
@@ -311,10 +311,11 @@ def _groups(sc: Scenario, hmms: tuple[HmmFeature, ...], background: Mapping[str,
             tables.append(FeatureTables(
                 m.feature, km.states, km.utterances, np.asarray(km.T), dict(km.T_given), np.asarray(km.initial),
                 m.stream, m.source, km.observations, np.asarray(km.O), dict(km.answers), background.get(m.source)))
-        acts = {s.acts for s in (spec[m.hmm.name] for m in members) if s.acts is not None}
-        if len(acts) > 1:
-            raise k.where.error(f"the HMMs filtered jointly with '{h.feature}' read their acts off different skills "
-                                f"{sorted(acts)}", "acts")
+        acts: dict[str, ActSource] = {}
+        for a in (a for m in members for a in spec[m.hmm.name].acts):
+            if acts.setdefault(a.skill, a) != a:
+                raise k.where.error(f"the HMMs filtered jointly with '{h.feature}' read their acts off skill "
+                                    f"'{a.skill}' differently ({acts[a.skill]} and {a})", "acts")
         act_of = {a: spec[h.hmm.name].utterances[k.utterance(a)] for a in sc.action_names}
         for m in members[1:]:   # an action the first HMM does not know may be an act of another
             km = spec[m.hmm.name]
@@ -323,7 +324,7 @@ def _groups(sc: Scenario, hmms: tuple[HmmFeature, ...], background: Mapping[str,
         name = "+".join(m.feature for m in members)
         try:
             out.append(joint.build(name, tables, _allowed(sc, tuple(m.feature for m in members)), h.step_ns,
-                                   int(round(k.answer_s * 1e9)), act_of, next(iter(acts), None)))
+                                   int(round(k.answer_s * 1e9)), act_of, tuple(acts.values())))
         except HmmError as e:
             raise k.where.error(str(e)) from None
     return tuple(out)

@@ -34,6 +34,7 @@ from typing import Callable, Mapping, Sequence
 import numpy as np
 
 from layers.filter.hmm import HmmError, ImpossibleMeasurement
+from layers.kb.scenario import ActSource
 
 log = logging.getLogger(__name__)
 
@@ -62,8 +63,8 @@ class JointHmm:
 
     ``states[j, i]`` is the category index of feature ``i`` in joint state ``j``; ``T[u, j, j']``;
     ``acts`` are the robot's acts U (the first is the idle one); ``act_of[action]`` the act of a
-    kb action (when the acts are read off executed actions), ``act_skill`` the (skill, parameter)
-    whose goals say the acts otherwise.
+    kb action (when the acts are read off executed actions), ``act_skills`` the skills whose
+    goals say the acts otherwise (none: the executed actions do).
     """
 
     name: str
@@ -77,7 +78,7 @@ class JointHmm:
     step_ns: int
     answer_ns: int
     act_of: Mapping[str, int]
-    act_skill: tuple[str, str] | None
+    act_skills: tuple[ActSource, ...]
 
     @property
     def n(self) -> int:
@@ -151,7 +152,7 @@ class FeatureTables:
 
 
 def build(name: str, tables: Sequence[FeatureTables], allowed: Callable[[dict[str, str]], bool],
-          step_ns: int, answer_ns: int, act_of: Mapping[str, str], act_skill: tuple[str, str] | None) -> JointHmm:
+          step_ns: int, answer_ns: int, act_of: Mapping[str, str], act_skills: tuple[ActSource, ...]) -> JointHmm:
     """A :class:`JointHmm` of ``tables`` (the first is the feature the others are given) over the
     combinations ``allowed`` admits; :class:`HmmError` where the tables cannot be combined."""
     tabs = list(tables)
@@ -208,7 +209,7 @@ def build(name: str, tables: Sequence[FeatureTables], allowed: Callable[[dict[st
         raise HmmError(f"{name} HMM: the initial distributions allow no joint state")
     return JointHmm(name, feats, cats, _frozen(states), tuple(acts), _frozen(T), channels,
                     _frozen(f0 / f0.sum()), step_ns, answer_ns,
-                    {a: acts.index(u) for a, u in act_of.items() if u in acts}, act_skill)
+                    {a: acts.index(u) for a, u in act_of.items() if u in acts}, tuple(act_skills))
 
 
 def _given(t: FeatureTables, category: str) -> np.ndarray:

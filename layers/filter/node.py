@@ -40,6 +40,7 @@ from layers.filter import features as features_mod
 from layers.filter.modes import MODES, Mode, make
 from layers.filter.tracker import Rejected, TimeConfig
 from layers.filter.schedule import SPORADIC, Schedule, Tick
+from layers.kb.scenario import ActSource
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, SkillGoal, SkillStatus, Speech,
@@ -59,8 +60,8 @@ class FilterNode(Node):
         self.bus: Bus | None = None
         self.stale: tuple[str, ...] = ()
         self.ticks = 0
-        self.acts = mode.tracker.acts_from()     # (skill, parameter) whose goals say the robot's acts
-        self.schedule = Schedule(sporadic=SPORADIC + tuple(k for skill, _ in self.acts for k in _act_keys(skill)))
+        self.acts = mode.tracker.acts_from()     # the skills whose goals say the robot's acts
+        self.schedule = Schedule(sporadic=SPORADIC + tuple(k for a in self.acts for k in _act_keys(a.skill)))
         self._said: dict[str, str] = {}          # goal id -> the act it says, until it ends
         self._handles: list[Handle] = []
 
@@ -75,9 +76,9 @@ class FilterNode(Node):
             ("sequencer/executed", Executed, self._on_executed),
             ("clock", Clock, self._on_clock),
         )
-        for skill, param in self.acts:
-            goal, status = _act_keys(skill)
-            subs += ((goal, SkillGoal, lambda m, k=goal, p=param: self._input(k, m.stamp_ns, lambda: self._on_goal(m, p))),
+        for source in self.acts:
+            goal, status = _act_keys(source.skill)
+            subs += ((goal, SkillGoal, lambda m, k=goal, a=source: self._input(k, m.stamp_ns, lambda: self._on_goal(m, a))),
                      (status, SkillStatus, lambda m, k=status: self._input(k, m.stamp_ns, lambda: self._on_skill(m))))
         for key, kind, callback in subs:
             self._handles.append(bus.subscribe(key, kind, callback))
@@ -132,15 +133,15 @@ class FilterNode(Node):
         self._input("control/force_torque", m.stamp_ns,
                     lambda: self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm)))
 
-    def _on_goal(self, m: SkillGoal, param: str) -> None:
-        """A goal of an act skill: remember what it will say (it is said when it succeeds)."""
+    def _on_goal(self, m: SkillGoal, source: ActSource) -> None:
+        """A goal of an act skill: remember what it will say or do (done when it succeeds)."""
         if m.cancel:
             self._said.pop(m.goal_id, None)
             return
-        act = m.params.get(param)
-        if not isinstance(act, str):
-            raise Rejected("act without its parameter", f"goal {m.goal_id} of {m.skill} has no string '{param}'")
-        self._said[m.goal_id] = act
+        value = m.params.get(source.param)
+        if not isinstance(value, str):
+            raise Rejected("act without its parameter", f"goal {m.goal_id} of {m.skill} has no string '{source.param}'")
+        self._said[m.goal_id] = source.act(value)
 
     def _on_skill(self, m: SkillStatus) -> None:
         """The act skill's status: the robot has said it when the goal succeeds."""

@@ -50,6 +50,7 @@ from layers.filter.fusion import FeatureState, InconsistentFeatures, fuse
 from layers.filter.hmm import ImpossibleMeasurement
 from layers.filter.holding import HoldingError
 from layers.filter.region import CovarianceError, occupancy
+from layers.kb.scenario import ActSource
 from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
@@ -294,15 +295,19 @@ class FeatureTracker:
         self._commit(factors, FORCE_TORQUE, stamp_ns)
 
     # -- the robot's acts ---------------------------------------------------------------------------
-    def acts_from(self) -> tuple[tuple[str, str], ...]:
-        """The (skill, parameter) pairs whose succeeded goals are robot acts (for the node)."""
-        return tuple(sorted({g.act_skill for g in self.ff.groups if g.act_skill is not None}))
+    def acts_from(self) -> tuple[ActSource, ...]:
+        """The skills whose succeeded goals are robot acts (for the node), one per skill."""
+        out: dict[str, ActSource] = {}
+        for a in (a for g in self.ff.groups for a in g.act_skills):
+            if out.setdefault(a.skill, a) != a:
+                raise ValueError(f"two HMM groups read acts off skill '{a.skill}' differently: {out[a.skill]}, {a}")
+        return tuple(out[k] for k in sorted(out))
 
     def on_act(self, stamp_ns: int, act: str) -> None:
         """The robot said ``act`` at ``stamp_ns``: the next transition of every group whose acts
         come from the robot's utterances, and the question their answers answer."""
         for g in self.ff.groups:
-            if g.act_skill is not None:
+            if g.act_skills:
                 self._acted(g, g.act(act), stamp_ns)
 
     def _acted(self, g: joint.JointHmm, u: int, stamp_ns: int) -> None:
@@ -331,7 +336,7 @@ class FeatureTracker:
                 raise Rejected("every state impossible", str(e)) from None
             self.factors = factors
         for g in self.ff.groups:
-            if g.act_skill is None:
+            if not g.act_skills:
                 self._acted(g, g.act_of.get(action, 0), stamp_ns)
 
     # -- time ---------------------------------------------------------------------------------

@@ -53,7 +53,7 @@ from layers.suggest import suggest
 from layers.kb.expression import ExpressionError, evaluate
 from layers.kb.rule import load_rules
 from layers.kb.scenario import (
-    Action, Cell, Edge, Feature, Hmm, Holding, NavGraph, Node, Regions, Scenario, Source, State, Where,
+    Action, ActSource, Cell, Edge, Feature, Hmm, Holding, NavGraph, Node, Regions, Scenario, Source, State, Where,
 )
 from layers.kb.space import check_partition
 
@@ -444,6 +444,32 @@ def _hmm_observation(ow: Where, obs: dict, f, src, S, params) -> np.ndarray:
     return O
 
 
+def _act_sources(aw: Where, spec, utts: tuple[str, ...]) -> tuple[ActSource, ...]:
+    """hmm.toml's ``acts``: one table or a list of tables ``{skill, param, rename?}``."""
+    tables = [spec] if isinstance(spec, dict) else spec
+    if not isinstance(tables, list):
+        raise aw.error("expected acts = { skill = \"SkillName\", param = \"parameter\" } or a list of them: "
+                       "the skills whose goals say the robot's acts, and the goal parameter that names them")
+    out = []
+    for i, at in enumerate(tables):
+        iw = Where(aw.path, (*aw.key, i)) if isinstance(spec, list) else aw
+        at = _table(iw, at, "skill, param and maybe rename")
+        _keys(iw, at, ("skill", "param", "rename"))
+        if not all(isinstance(at.get(k), str) and at.get(k) for k in ("skill", "param")):
+            raise iw.error("expected { skill = \"SkillName\", param = \"parameter\" }: the skill whose "
+                           "goals say the robot's acts, and the goal parameter that names them")
+        rw = Where(iw.path, (*iw.key, "rename"))
+        rename = _table(rw, at.get("rename", {}), "parameter value = act")
+        for v, u in rename.items():
+            if u not in utts:
+                raise rw.error(f"'{u}' is not an utterance{suggest(str(u), utts)}", v)
+        out.append(ActSource(at["skill"], at["param"], MappingProxyType(dict(rename))))
+    skills = [a.skill for a in out]
+    if len(set(skills)) != len(skills):
+        raise aw.error(f"skill listed twice: {skills}")
+    return tuple(out)
+
+
 def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str, Hmm]:
     out = {}
     for name, spec in table.items():
@@ -469,15 +495,7 @@ def _hmms(table: dict, w: Where, features, sources, actions, params) -> dict[str
                 raise hw.error(f"'{a}' is not an action{suggest(a, [x.name for x in actions])}", "actions", a)
             if u not in utts:
                 raise hw.error(f"'{u}' is not an utterance{suggest(str(u), utts)}", "actions", a)
-        acts = None
-        if "acts" in spec:
-            aw = Where(hw.path, (*hw.key, "acts"))
-            at = _table(aw, spec["acts"], "skill and param")
-            _keys(aw, at, ("skill", "param"))
-            if not all(isinstance(at.get(k), str) and at.get(k) for k in ("skill", "param")):
-                raise aw.error("expected acts = { skill = \"SkillName\", param = \"parameter\" }: the skill whose "
-                               "goals say the robot's utterances, and the goal parameter that names them")
-            acts = (at["skill"], at["param"])
+        acts = _act_sources(Where(hw.path, (*hw.key, "acts")), spec.get("acts", []), utts)
         given = spec.get("given")
         given_f = None
         if given is not None:

@@ -120,6 +120,19 @@ class Regions:
 
 
 @dataclass(frozen=True)
+class ActSource:
+    """A skill whose succeeded goals are robot acts: the act is the goal's ``param`` value, renamed
+    by ``rename`` where it lists the value (hmm.toml's ``acts``)."""
+
+    skill: str
+    param: str
+    rename: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+
+    def act(self, value: str) -> str:
+        return self.rename.get(value, value)
+
+
+@dataclass(frozen=True)
 class Hmm:
     """A feature HMM (seed 001, eq. 5): f'(s') = α (Σ_m P(m) O[s', m]) (Σ_s T[u, s, s'] f(s)).
 
@@ -128,9 +141,9 @@ class Hmm:
     action to its utterance (actions not listed map to ``utterances[0]``, the idle one).
     ``step_s`` is the time one transition step stands for.
 
-    Beyond eq. 5, as documented in hmm.toml: ``acts`` = (skill, parameter) when the robot's
-    utterances are read off that skill's goals (said when the goal succeeds) rather than off
-    the executed actions; ``answers[u]`` is O[s, m] of what is heard within ``answer_s`` seconds
+    Beyond eq. 5, as documented in hmm.toml: ``acts``, the skills (:class:`ActSource`) whose
+    goals say the robot's acts (said when the goal succeeds), rather than the executed actions
+    (``acts`` empty); ``answers[u]`` is O[s, m] of what is heard within ``answer_s`` seconds
     after the robot said ``u`` (the answer to a question), its ``silence`` column also the
     likelihood of hearing nothing in that time; ``given`` names a feature this one depends on
     (the two are filtered jointly), and ``T_given[c]`` is T when that feature is ``c`` next.
@@ -148,7 +161,7 @@ class Hmm:
     utterance_of: Mapping[str, str]
     step_s: float
     where: Where
-    acts: tuple[str, str] | None = None
+    acts: tuple[ActSource, ...] = ()
     answers: Mapping[str, np.ndarray] = field(default_factory=lambda: MappingProxyType({}))
     answer_s: float = 3.0
     given: str | None = None

@@ -42,7 +42,9 @@ def test_features_follow_the_kb(ff, scenario):
     for i, f in enumerate(("location", "holding")):
         np.testing.assert_array_equal(ff.fusion.membership[i], scenario.membership(f).astype(bool))
     g = ff.groups[0]
-    assert g.features == ("dialogue", "activity") and g.act_skill == ("SpeakText", "utterance")
+    assert g.features == ("dialogue", "activity")
+    assert [(a.skill, a.param, dict(a.rename)) for a in g.act_skills] == [
+        ("SpeakText", "utterance", {}), ("PlaceObject", "location", {"table_a": "serve_a", "table_b": "serve_b"})]
     # the joint states are the pairs the coverage allows: nobody and no activity, or somebody doing something
     assert g.names[0] == "absent|none" and len(g.names) == 1 + 3 * 4
     d, a = scenario.membership("dialogue").astype(bool), scenario.membership("activity").astype(bool)

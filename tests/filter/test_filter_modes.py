@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 from layers import kb
 from layers.filter import features, modes
 from layers.filter.fusion import Fusion, fuse
-from layers.filter import joint, tracker
+from layers.filter import tracker
 from layers.filter.modes import observe
 from layers.filter.tracker import Rejected, TimeConfig
 
@@ -310,6 +310,34 @@ def test_said_b_once_and_pointed_at_b_three_times_the_belief_says_b(ff):
     p_b = sum(p for s, p in zip(ff.fusion.states, b) if s.endswith("cup_for_b"))
     assert p_b > 0.9
     assert _p(tr, ff, "activity", "point_b") < 0.5       # the gesture is over: activity stays transient
+
+
+def test_a_cup_put_on_the_table_a_person_wants_serves_them(ff):
+    """The robot put the cup on table B (the act ``serve_b``, read off a succeeded PlaceObject
+    goal): a person who wanted it at B takes it and goes, anyone else stays as they were; a
+    cup on table A serves nobody who wanted B. Without this act the filter kept 'wants a cup
+    at B' after the delivery and the robot fetched another cup for a person already served."""
+    g = ff.group_for("speech")
+    i = ff.factor(g.name)
+    served, other = _there(ff, "cup"), _there(ff, "cup")
+    for tr in (served, other):
+        tr.tick(40 * TICK)
+        tr.on_act(40 * TICK, "ask_where")
+        tr.tick(41 * TICK)
+        tr.on_speech(60 * TICK, ("b", "a", "silence"), (0.8, 0.1, 0.1))
+        tr.tick(60 * TICK)
+    p = {c: _p(served, ff, "dialogue", c) for c in ("absent", "no_cup", "cup_a", "cup_b")}
+    assert p["cup_b"] > 0.7
+    served.on_act(61 * TICK, "serve_b")
+    other.on_act(61 * TICK, "serve_a")
+    before = served.factors[i].copy()
+    for tr in (served, other):
+        tr.tick(61 * TICK)
+        tr.tick(62 * TICK)
+    np.testing.assert_allclose(served.factors[i], (before @ g.T[g.act("serve_b")]) @ g.T[0])
+    assert _p(served, ff, "dialogue", "absent") == pytest.approx(p["absent"] + p["cup_b"], abs=3e-3)  # less arrivals
+    assert _p(served, ff, "dialogue", "cup_a") == pytest.approx(p["cup_a"], abs=1e-3)
+    assert _p(other, ff, "dialogue", "cup_b") == pytest.approx(p["cup_b"], abs=1e-3)
 
 
 def test_holding_follows_force_torque_and_grasps(ff):

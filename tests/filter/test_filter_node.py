@@ -11,7 +11,7 @@ from layers.filter.modes import FpomdpMode, MdpMode, PomdpMode, TimeConfig
 from layers.transport.bus import MemoryBus
 from layers.runtime import processes
 from layers.transport.messages import (
-    Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, Speech,
+    Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, SkillGoal, SkillStatus, Speech,
 )
 
 TICK = 50_000_000
@@ -99,6 +99,34 @@ def test_the_fused_belief_follows_the_measurements():
         world.step(t, loc=(6.3, 1.5), speech=("want", 0.6))
     assert beliefs[-1].states[int(np.argmax(beliefs[-1].probs))] == "table_a_wants"
     node.close()
+
+
+@pytest.mark.parametrize("outcome", ["succeeded", "failed"])
+def test_a_cup_placed_on_table_b_serves_the_person_who_wanted_it_there(outcome):
+    """The node reads the act off PlaceObject's goal (location table_b: ``serve_b``) when the
+    goal succeeds: the person who wanted the cup at B is gone from the dialogue feature. A
+    failed place serves nobody."""
+    node = _fresh("fpomdp")
+    bus, world, _, feats = _system(node)
+    robot = bus.peer("skills")
+    try:
+        for t in range(60):
+            world.step(t, loc=(6.3, 4.0), speech=("b", 0.8))
+        before = dict(feats[-1].features["dialogue"])
+        assert before["cup_b"] > 0.5
+        robot.publish("control/skill/PlaceObject/goal", SkillGoal(stamp_ns=59 * TICK, goal_id="g1", skill="PlaceObject",
+                                                                   params={"location": "table_b"}))
+        robot.publish("control/skill/PlaceObject/status", SkillStatus(stamp_ns=60 * TICK, goal_id="g1",
+                                                                      skill="PlaceObject", state=outcome))
+        for t in (60, 61):      # the person, gone, is neither heard nor seen
+            world.step(t, loc=(6.3, 4.0), speech=None, activity=None)
+        after = feats[-1].features["dialogue"]
+        if outcome == "succeeded":
+            assert after["cup_b"] < 0.01 and after["absent"] > before["absent"] + before["cup_b"] - 0.02
+        else:
+            assert after["cup_b"] > before["cup_b"] - 0.02
+    finally:
+        node.close()
 
 
 def test_pomdp_belief_changes_only_at_decision_steps():

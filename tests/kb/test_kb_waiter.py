@@ -62,7 +62,7 @@ def test_slices_for_the_other_layers(waiter):
     assert sc.regions.outside == "renormalise"
     assert {n.name for n in sc.navigation.nodes} == set(sc.feature("location").categories)
     d = sc.hmms["dialogue"]
-    assert d.T.shape == (5, 4, 4) and d.O.shape == (4, 6)
+    assert d.T.shape == (7, 4, 4) and d.O.shape == (4, 6)
     np.testing.assert_allclose(d.T.sum(axis=2), 1)
     np.testing.assert_allclose(sc.hmms["activity"].O.sum(axis=1), 1)
     assert d.utterances[d.utterance("ask_want_cup")] == "ask" and d.utterance("goto_wait") == 0
