@@ -21,7 +21,9 @@ infinite ground plane, and the arm's upper links have no contacts: the same bodi
   (:mod:`sim.recognizer_node`) and ``gesture_seen`` says when the camera looked;
 - the ground truth (never for the filter).
 
-Actuators for the skills (:mod:`sim.skills`): :meth:`World.drive` (wheel speeds from (v, w)),
+Actuators for the skills (:mod:`sim.skills`): :meth:`World.drive` (wheel speeds from (v, w);
+stopped, the base keeps station: it holds the pose it stopped at by its own estimate, as a
+robot's base controller does, since zero-speed wheel motors let it creep 0.1-0.2 m a minute),
 :meth:`World.arm_to` (IK to a hand pose), :meth:`World.grip` (finger width and force),
 :meth:`World.attach` / :meth:`World.detach` and :meth:`World.say`. The grasp is physical up to
 the contact check; then the cup is fixed to the hand (see :mod:`sim.skills`). A person served
@@ -43,7 +45,7 @@ from layers.clock import TICK_HZ
 from sim.ambient import Ambient, OrnsteinUhlenbeck
 from sim.forcetorque import wrench
 from sim.layout import Layout, default_layout
-from sim.localization import Ekf, LandmarkSensor, OdometryNoise, increment
+from sim.localization import Ekf, LandmarkSensor, OdometryNoise, increment, wrap_float
 from sim.people import Event, HumanBehaviour, People
 from sim.recognizer import (Accuracy, CalibratedRecognizer, activity_accuracy, activity_features,
                             activity_recognizer, speech_accuracy, speech_features, speech_recognizer)
@@ -152,6 +154,7 @@ class _State:
     prev_pose: np.ndarray = field(default_factory=lambda: np.zeros(3))
     served: list[int] = field(default_factory=list)   # cups delivered to the person now there
     left: dict[int, float] = field(default_factory=dict)   # cup -> since when it stands away from the counter
+    hold: np.ndarray | None = None     # the estimated pose the stopped base keeps (None: driving)
 
 
 class World:
@@ -306,10 +309,10 @@ class World:
         c = self.client
         self._follow_line()
         # motor targets stay set in PyBullet: send only what changed since the last tick
-        command = (self.state.drive, tuple(self.arm_target.tolist()), self.finger_target, self.finger_force)
+        command = (self._keep_station(), tuple(self.arm_target.tolist()), self.finger_target, self.finger_force)
         sent, self._sent = self._sent, command
         if sent is None or command[0] != sent[0]:
-            v, w = self.state.drive
+            v, w = command[0]
             wl = (v - w * SKID_TRACK_M / 2) / WHEEL_RADIUS_M
             wr = (v + w * SKID_TRACK_M / 2) / WHEEL_RADIUS_M
             pb.setJointMotorControlArray(self.husky, self.wheels, pb.VELOCITY_CONTROL,
@@ -435,6 +438,29 @@ class World:
                      self.ambient.noise, self.ambient.occlusion, self.person_distance(p))
 
     # ---- actuators -------------------------------------------------------------------------
+    HOLD_GAIN = (0.8, 1.5)          # 1/s: speed per metre ahead, turn rate per radian of heading
+    HOLD_LIMIT = (0.05, 0.1)        # m/s, rad/s: keeping station is slow
+    HOLD_DEADBAND = (0.01, 0.01)    # m, rad: within these of the held pose the wheels stay still
+
+    def _keep_station(self) -> tuple[float, float]:
+        """The wheel command of this tick: the skills' drive, or, stopped, a slow correction back
+        to the pose the base stopped at (along its heading and in heading; a skid-steer base
+        cannot move sideways)."""
+        if self.state.drive != (0.0, 0.0):
+            self.state.hold = None
+            return self.state.drive
+        est = self.ekf.mean
+        if self.state.hold is None:
+            self.state.hold = est.copy()
+            return (0.0, 0.0)
+        dx, dy = self.state.hold[:2] - est[:2]
+        ahead = math.cos(est[2]) * dx + math.sin(est[2]) * dy
+        turn = wrap_float(float(self.state.hold[2] - est[2]))
+        (kv, kw), (lv, lw), (dv, dw) = self.HOLD_GAIN, self.HOLD_LIMIT, self.HOLD_DEADBAND
+        v = min(max(kv * ahead, -lv), lv) if abs(ahead) > dv else 0.0
+        w = min(max(kw * turn, -lw), lw) if abs(turn) > dw else 0.0
+        return (v, w)
+
     def drive(self, v_mps: float, w_radps: float) -> None:
         """Command base speed (m/s forward, rad/s counter-clockwise) until changed."""
         self.state.drive = (float(v_mps), float(w_radps))

@@ -194,3 +194,18 @@ def test_pushed_off_its_node_while_turning_the_robot_drives_back_before_it_succe
         assert s.values["error_m"] <= 1.5 * 0.12 and abs(w.true_pose()[0] - 6.3) < 0.15
         s = run(w, srv, "PlaceObject", {"location": "table_b"})
         assert s.state is SkillState.SUCCEEDED, s.reason
+
+
+def test_stopped_with_a_cup_in_hand_the_robot_keeps_its_place():
+    """Holding a cup at the waiting spot for three minutes, the base stays within 5 cm and
+    0.05 rad of where it stopped (zero-speed wheel motors alone let it creep backwards 0.1-0.2 m
+    a minute, out of the recognisers' best range: seen in a 10-minute run, 1.4 m in 7 minutes)."""
+    with at("counter") as w:
+        srv = skill_server(w)
+        assert run(w, srv, "GraspObject").state is SkillState.SUCCEEDED
+        assert run(w, srv, "DriveToPos", {"target": "wait"}).state is SkillState.SUCCEEDED
+        p0 = w.true_pose()
+        for _ in range(3 * 60 * 20):
+            w.tick()
+        dx, dy, dyaw = w.true_pose() - p0
+        assert np.hypot(dx, dy) < 0.05 and abs(dyaw) < 0.05
