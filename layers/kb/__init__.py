@@ -10,8 +10,8 @@ Every problem in a kb file raises :class:`KbError`, naming file, line, key and w
 """
 
 from layers.kb.errors import KbError
-from layers.kb.loader import find, load
+from layers.kb.loader import find, load, load_hierarchy
 from layers.kb.rules import CompileReport, Factor, RuleEffect, compile_model
 from layers.kb.scenario import Scenario
 
-__all__ = ["KbError", "find", "load", "compile_model", "CompileReport", "Factor", "RuleEffect", "Scenario"]
+__all__ = ["KbError", "find", "load", "load_hierarchy", "compile_model", "CompileReport", "Factor", "RuleEffect", "Scenario"]

@@ -17,7 +17,7 @@ table           required  contents
 ``regions``     no        region cells per location category (eqs. 3-4)
 ``navigation``  no        ``nodes``, ``edges``: the topological graph of the Goto rules
 ``hmm``         no        ``[hmm.NAME]``: dialogue / activity HMMs (eq. 5)
-``hierarchy``   no        reserved (H-POMDP action hierarchy): kept raw, not interpreted yet
+``hierarchy``   no        the H-POMDP action hierarchy (seed 000, 3.1), see :mod:`layers.kb.hierarchy`
 ``programs``    no        reserved (Flexible Programs, another issue): kept raw, not interpreted
 ==============  ========  =============================================================
 
@@ -38,18 +38,20 @@ import re
 import tomllib
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
+from typing import Mapping, Sequence
 
 import numpy as np
 
 from layers.kb import pattern
 from layers.kb.errors import KbError, suggest
 from layers.kb.expression import ExpressionError, evaluate
+from layers.kb.hierarchy import parse as parse_hierarchy
 from layers.kb.rule import load_rules
 from layers.kb.scenario import (
     Action, Cell, Edge, Feature, Hmm, Holding, NavGraph, Node, Regions, Scenario, Source, State, Where,
 )
 from layers.kb.space import check_partition
+from layers.pomdp.hierarchy import Hierarchy
 
 log = logging.getLogger(__name__)
 
@@ -57,7 +59,7 @@ TOLERANCE = 1e-6
 KNOWN = ("scenario", "features", "states", "coverage", "actions", "sources", "params", "rules",
          "regions", "navigation", "hmm", "holding", "hierarchy", "programs")
 REQUIRED = ("scenario", "features", "states", "actions", "sources", "rules")
-RESERVED = ("hierarchy", "programs")
+RESERVED = ("programs",)
 
 
 def _read(path: Path) -> dict:
@@ -176,6 +178,10 @@ def load(root: Path | str) -> Scenario:
     holding = _holding(*at("holding"), features) if "holding" in sections else None
     value, path = sections["rules"]
     rules = load_rules(path, value, features, states, actions, sources, params, navigation)
+    hierarchy = None
+    if "hierarchy" in sections:
+        value, path = sections["hierarchy"]
+        hierarchy = parse_hierarchy(value, Where(path, ("hierarchy",)), [a.name for a in actions], _solver_names())
     reserved = {}
     for k, (v, p) in sections.items():
         if k not in KNOWN or k in RESERVED:
@@ -186,9 +192,30 @@ def load(root: Path | str) -> Scenario:
         name=str(name), root=root, discount=discount, initial=MappingProxyType(initial),
         features=features, states=states, excluded=excluded, actions=actions, sources=sources,
         params=params, rules=rules, regions=regions, navigation=navigation,
-        hmms=MappingProxyType(hmms), holding=holding, reserved=MappingProxyType(reserved),
+        hmms=MappingProxyType(hmms), holding=holding, hierarchy=hierarchy, reserved=MappingProxyType(reserved),
         files=MappingProxyType({k: p for k, (_, p) in sections.items()}),
     )
+
+
+def _solver_names() -> tuple[str, ...]:
+    from layers.pomdp.solvers import SOLVERS  # the solvers a subtask may name
+
+    return tuple(SOLVERS)
+
+
+def load_hierarchy(path: Path | str, actions: Sequence[str]) -> Hierarchy:
+    """Read a file holding one ``[hierarchy]`` table (:mod:`layers.kb.hierarchy`) for a model whose
+    primitive actions are ``actions`` (e.g. the hierarchy beside a Cassandra ``.POMDP`` file)."""
+    path = Path(path)
+    if not path.is_file():
+        raise KbError(path, None, "no such hierarchy file (expected a TOML file with a [hierarchy] table)")
+    data = _read(path)
+    for name in data:
+        if name != "hierarchy":
+            raise KbError(path, (name,), f"unknown table '{name}'; a hierarchy file holds one [hierarchy] table")
+    if "hierarchy" not in data:
+        raise KbError(path, None, "no [hierarchy] table")
+    return parse_hierarchy(data["hierarchy"], Where(path, ("hierarchy",)), actions, _solver_names())
 
 
 def _features(table: dict, w: Where) -> tuple[Feature, ...]:

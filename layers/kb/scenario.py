@@ -10,6 +10,7 @@
 - :class:`Hmm`: a dialogue or activity HMM, ``T[u, s, s'] = T(s' | u, s)``, ``O[s, m] = O(m | s)`` (eq. 5).
 - :class:`Holding`: the holding feature's sensor model (force-torque load, slip, skill outcomes).
 - :class:`NavGraph`: the topological navigation graph used by the Goto rules (section V).
+- ``hierarchy``: the H-POMDP action hierarchy (:class:`layers.pomdp.hierarchy.Hierarchy`), if any.
 - :class:`Rule`: one model rule ``{M, S, S', F, Op, P}`` (section V), compiled by :mod:`layers.kb.rules`.
 
 Every object records ``where`` (file and key) so that later errors can point back at the kb.
@@ -25,6 +26,7 @@ from typing import Mapping
 import numpy as np
 
 from layers.kb.errors import Key, KbError, suggest
+from layers.pomdp.hierarchy import Hierarchy
 
 
 @dataclass(frozen=True)
@@ -232,6 +234,7 @@ class Scenario:
     navigation: NavGraph | None
     hmms: Mapping[str, Hmm]
     holding: Holding | None = None
+    hierarchy: Hierarchy | None = None
     reserved: Mapping[str, Mapping[str, object]] = field(default_factory=lambda: MappingProxyType({}))
     files: Mapping[str, Path] = field(default_factory=lambda: MappingProxyType({}))
 

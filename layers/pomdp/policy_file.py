@@ -20,6 +20,26 @@ model it checks the vector length, the action indices and (when the file carries
 state and action names against it, and names the file and the first mismatch.
 The suggested suffix is ``.policy.npz`` (``save`` writes to the exact path it is given).
 
+Our hierarchical format (``save_hierarchical`` / ``load_hierarchical``)
+---------------------------------------------------------------------
+An H-POMDP policy (:class:`layers.pomdp.hpomdp.HierarchicalPolicy`, seed 000, 3.4) in the same
+kind of archive: for each task i = 0 .. n-1, in bottom-up solving order, two arrays
+
+- ``vectors_i``: float64 (K_i, S), alpha vectors of task i's local policy over the model's full
+  state space (lifted from its abstract model, if it had one);
+- ``actions_i``: int64 (K_i,), each an index into task i's ``children``;
+
+and ``meta``, one JSON object::
+
+      {"format": "layers-hierarchical-policy", "version": 1,
+       "model": ..., "states": [...], "actions": [...],   # as above (primitive actions)
+       "root": "serve",                                    # the task executed first
+       "tasks": [{"name": "fetch", "children": ["goto_counter", "pick"], "meta": {...}}, ...],
+       "meta": {...}}                                      # the policy's meta (subtask reports)
+
+A child names a task of ``tasks`` or else a primitive action of ``actions``. ``load_any`` reads
+it too (a zip archive whose ``meta.format`` says which).
+
 SARSOP's format (``read_sarsop`` / ``write_sarsop``)
 ----------------------------------------------------
 What ``pomdpsol`` writes (APPL/SARSOP, ``AlphaPlanePoolSet::writeToFile``)::
@@ -53,12 +73,14 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from layers.pomdp.hpomdp import HierarchicalPolicy, LocalPolicy
 from layers.pomdp.model import Pomdp
 from layers.pomdp.policy import AlphaPolicy
 
 log = logging.getLogger(__name__)
 
 FORMAT = "layers-alpha-policy"
+HIERARCHICAL_FORMAT = "layers-hierarchical-policy"
 VERSION = 1
 _ZIP_MAGIC = b"PK\x03\x04"
 
@@ -109,16 +131,16 @@ def save(policy: AlphaPolicy, path: str | PathLike, *, model: Pomdp | None = Non
     log.debug("saved %d vectors over %d states to %s", len(policy), policy.n_states, path)
 
 
-def _header(path: str | PathLike, raw: np.ndarray) -> dict:
+def _header(path: str | PathLike, raw: np.ndarray, expected: str = FORMAT) -> dict:
     if raw.ndim != 0 or raw.dtype.kind != "U":
         raise PolicyFileError(path, "meta", f"expected a JSON string, found an array of {raw.dtype} {raw.shape}")
     try:
         header = json.loads(str(raw))
     except json.JSONDecodeError as exc:
         raise PolicyFileError(path, "meta", f"not valid JSON ({exc})") from None
-    if not isinstance(header, dict) or header.get("format") != FORMAT:
+    if not isinstance(header, dict) or header.get("format") != expected:
         found = header.get("format") if isinstance(header, dict) else type(header).__name__
-        raise PolicyFileError(path, "meta.format", f"{found!r}, expected {FORMAT!r}")
+        raise PolicyFileError(path, "meta.format", f"{found!r}, expected {expected!r}")
     if header.get("version") != VERSION:
         raise PolicyFileError(path, "meta.version", f"{header.get('version')!r}, expected {VERSION} (written by a newer layers?)")
     if not isinstance(header.get("meta", {}), dict):
@@ -126,8 +148,8 @@ def _header(path: str | PathLike, raw: np.ndarray) -> dict:
     return header
 
 
-def load(path: str | PathLike, *, model: Pomdp | None = None) -> AlphaPolicy:
-    """Read a policy written by :func:`save`; with ``model``, check that it fits it."""
+def _arrays(path: str | PathLike) -> dict[str, np.ndarray]:
+    """Every array of a ``.npz`` archive (no pickles), or :class:`PolicyFileError`."""
     try:
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
@@ -137,21 +159,36 @@ def load(path: str | PathLike, *, model: Pomdp | None = None) -> AlphaPolicy:
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise PolicyFileError(path, "file", "a single .npy array, expected a .npz archive of vectors, actions and meta")
     with archive:
-        files = set(archive.files)
-        missing = sorted({"vectors", "actions", "meta"} - files)
-        if missing:
-            raise PolicyFileError(path, "arrays", f"missing {', '.join(missing)}; found {', '.join(sorted(files)) or 'none'}")
-        vectors, actions, raw = archive["vectors"], archive["actions"], archive["meta"]
-    header = _header(path, raw)
+        return {k: archive[k] for k in archive.files}
+
+
+def _require(path: str | PathLike, arrays: dict[str, np.ndarray], names: Sequence[str]) -> None:
+    missing = [k for k in names if k not in arrays]
+    if missing:
+        raise PolicyFileError(path, "arrays", f"missing {', '.join(missing)}; found {', '.join(sorted(arrays)) or 'none'}")
+
+
+def _vectors(path: str | PathLike, vectors: np.ndarray, actions: np.ndarray, vname: str = "vectors",
+             aname: str = "actions") -> None:
+    """Raise unless (vectors, actions) are a (K, S) float and a (K,) integer array, all finite."""
     if vectors.ndim != 2 or vectors.dtype.kind != "f":
-        raise PolicyFileError(path, "vectors", f"expected a (K, S) float array, found {vectors.dtype} {vectors.shape}")
+        raise PolicyFileError(path, vname, f"expected a (K, S) float array, found {vectors.dtype} {vectors.shape}")
     if actions.ndim != 1 or actions.dtype.kind not in "iu":
-        raise PolicyFileError(path, "actions", f"expected a (K,) integer array, found {actions.dtype} {actions.shape}")
+        raise PolicyFileError(path, aname, f"expected a (K,) integer array, found {actions.dtype} {actions.shape}")
     if actions.shape[0] != vectors.shape[0]:
-        raise PolicyFileError(path, "actions", f"{actions.shape[0]} actions for {vectors.shape[0]} vectors; expected one per vector")
+        raise PolicyFileError(path, aname, f"{actions.shape[0]} actions for {vectors.shape[0]} vectors; expected one per vector")
     if not np.all(np.isfinite(vectors)):
         k, s = np.argwhere(~np.isfinite(vectors))[0]
-        raise PolicyFileError(path, f"vectors[{k}, {s}]", f"{vectors[k, s]} is not finite")
+        raise PolicyFileError(path, f"{vname}[{k}, {s}]", f"{vectors[k, s]} is not finite")
+
+
+def load(path: str | PathLike, *, model: Pomdp | None = None) -> AlphaPolicy:
+    """Read a policy written by :func:`save`; with ``model``, check that it fits it."""
+    arrays = _arrays(path)
+    _require(path, arrays, ("vectors", "actions", "meta"))
+    vectors, actions = arrays["vectors"], arrays["actions"]
+    header = _header(path, arrays["meta"])
+    _vectors(path, vectors, actions)
     meta = dict(header.get("meta") or {})
     if header.get("model") is not None:
         meta.setdefault("model", header["model"])
@@ -188,6 +225,83 @@ def _check_fits(
         _first_difference(path, "actions", actions, model.actions)
     if name is not None and name != model.name:
         log.warning("%s: policy was made for model '%s', using it with model '%s'", path, name, model.name)
+
+
+# ----------------------------------------------------------------------------------------
+# our hierarchical format
+# ----------------------------------------------------------------------------------------
+def save_hierarchical(policy: HierarchicalPolicy, path: str | PathLike, *, model: Pomdp | None = None) -> None:
+    """Write an H-POMDP policy to ``path`` (format in the module doc); with ``model``, record its
+    names and check sizes."""
+    if model is not None:
+        policy.check(model.n_states, model.n_actions)
+    tasks = list(policy.local.values())
+    header = {
+        "format": HIERARCHICAL_FORMAT, "version": VERSION,
+        "model": model.name if model is not None else policy.meta.get("model"),
+        "states": list(model.states) if model is not None else None,
+        "actions": list(policy.actions),
+        "root": policy.root,
+        "tasks": [{"name": lp.task, "children": list(lp.children), "meta": _jsonable(lp.policy.meta, f"tasks.{lp.task}.meta")}
+                  for lp in tasks],
+        "meta": _jsonable(policy.meta, "meta"),
+    }
+    arrays: dict[str, np.ndarray] = {"meta": np.array(json.dumps(header, allow_nan=True))}
+    for i, lp in enumerate(tasks):
+        arrays[f"vectors_{i}"] = lp.policy.vectors
+        arrays[f"actions_{i}"] = lp.policy.actions
+    with open(path, "wb") as f:
+        np.savez(f, **arrays)
+    log.debug("saved a hierarchical policy of %d tasks (%d vectors) to %s", len(tasks), len(policy), path)
+
+
+def load_hierarchical(path: str | PathLike, *, model: Pomdp | None = None) -> HierarchicalPolicy:
+    """Read a policy written by :func:`save_hierarchical`; with ``model``, check that it fits it."""
+    arrays = _arrays(path)
+    _require(path, arrays, ("meta",))
+    header = _header(path, arrays["meta"], HIERARCHICAL_FORMAT)
+    tasks = header.get("tasks")
+    if not isinstance(tasks, list) or not tasks:
+        raise PolicyFileError(path, "meta.tasks", "expected a non-empty list of {name, children, meta}")
+    actions = header.get("actions")
+    if not isinstance(actions, list) or not all(isinstance(a, str) for a in actions):
+        raise PolicyFileError(path, "meta.actions", "expected the list of the model's primitive action names")
+    local: dict[str, LocalPolicy] = {}
+    for i, t in enumerate(tasks):
+        where = f"meta.tasks[{i}]"
+        if not isinstance(t, dict) or not isinstance(t.get("name"), str) or not isinstance(t.get("children"), list) \
+                or not t["children"] or not all(isinstance(c, str) for c in t["children"]):
+            raise PolicyFileError(path, where, "expected {\"name\": \"...\", \"children\": [names], \"meta\": {...}}")
+        _require(path, arrays, (f"vectors_{i}", f"actions_{i}"))
+        vectors, acts = arrays[f"vectors_{i}"], arrays[f"actions_{i}"]
+        _vectors(path, vectors, acts, f"vectors_{i}", f"actions_{i}")
+        if acts.size and (int(acts.min()) < 0 or int(acts.max()) >= len(t["children"])):
+            raise PolicyFileError(path, f"actions_{i}", f"index {int(acts.max())} for task '{t['name']}', "
+                                                        f"which has {len(t['children'])} children")
+        local[t["name"]] = LocalPolicy(t["name"], tuple(t["children"]), AlphaPolicy(vectors, acts, dict(t.get("meta") or {})))
+    for i, t in enumerate(tasks):
+        for j, c in enumerate(t["children"]):
+            if c not in local and c not in actions:
+                raise PolicyFileError(path, f"meta.tasks[{i}].children[{j}]",
+                                      f"'{c}' is neither a task of the file nor one of its actions")
+    root = header.get("root")
+    if root not in local:
+        raise PolicyFileError(path, "meta.root", f"{root!r} is not one of the file's tasks")
+    sizes = {lp.policy.n_states for lp in local.values()}
+    if len(sizes) != 1:
+        raise PolicyFileError(path, "vectors", f"tasks have vectors of different lengths {sorted(sizes)}")
+    meta = dict(header.get("meta") or {})
+    if header.get("model") is not None:
+        meta.setdefault("model", header["model"])
+    policy = HierarchicalPolicy(root, local, tuple(actions), meta)
+    if model is not None:
+        if policy.n_states != model.n_states:
+            raise PolicyFileError(path, "vectors", f"vectors have {policy.n_states} entries, model '{model.name}' "
+                                                   f"has {model.n_states} states")
+        _first_difference(path, "actions", actions, model.actions)
+        if header.get("states") is not None:
+            _first_difference(path, "states", header["states"], model.states)
+    return policy
 
 
 # ----------------------------------------------------------------------------------------
@@ -365,13 +479,29 @@ def write_sarsop(
 
 
 # ----------------------------------------------------------------------------------------
-# either
+# any
 # ----------------------------------------------------------------------------------------
-def load_any(path: str | PathLike, *, model: Pomdp | None = None) -> AlphaPolicy:
-    """Read either format, decided by the file's first bytes (zip archive or XML)."""
+def is_hierarchical(path: str | PathLike) -> bool:
+    """True when ``path`` is an archive whose meta says it holds a hierarchical policy."""
+    try:
+        with zipfile.ZipFile(path) as z, z.open("meta.npy") as f:
+            raw = np.lib.format.read_array(f, allow_pickle=False)
+    except (KeyError, OSError, ValueError, zipfile.BadZipFile):
+        return False
+    try:
+        return raw.ndim == 0 and json.loads(str(raw)).get("format") == HIERARCHICAL_FORMAT
+    except (json.JSONDecodeError, AttributeError):
+        return False
+
+
+def load_any(path: str | PathLike, *, model: Pomdp | None = None) -> AlphaPolicy | HierarchicalPolicy:
+    """Read any of the three formats, decided by the file's first bytes (zip archive or XML) and,
+    for an archive, by its ``meta.format``."""
     with open(path, "rb") as f:
         head = f.read(64)
     if head.startswith(_ZIP_MAGIC):
+        if is_hierarchical(path):
+            return load_hierarchical(path, model=model)
         return load(path, model=model)
     text = head.lstrip(b"\xef\xbb\xbf \t\r\n")
     if text.startswith(b"<"):

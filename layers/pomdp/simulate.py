@@ -239,6 +239,37 @@ def evaluate(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.rando
     return result
 
 
+@dataclass(frozen=True)
+class Rollout:
+    """N runs of H steps, every step kept: ``states`` (N, H + 1) holds s_0 .. s_H, ``actions``
+    (N, H) a_0 .. a_{H−1} and ``rewards`` (N, H) r_t = R[a_t, s_t] (undiscounted)."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+
+
+def rollout(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.random.Generator) -> Rollout:
+    """``runs`` runs of ``horizon`` steps with every state, action and reward recorded (for
+    scoring events such as reaching a goal); same dynamics and draws as :func:`evaluate`."""
+    if not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise ValueError(f"runs: {runs!r}, expected at least 1")
+    _check(m, policy, horizon)
+    sampler = Sampler(m)
+    S = np.empty((runs, horizon + 1), dtype=np.int64)
+    A = np.empty((runs, horizon), dtype=np.int64)
+    G = np.empty((runs, horizon))
+    S[:, 0] = sampler.start(runs, rng)
+    B = _start(m, runs)
+    for t in range(horizon):
+        A[:, t] = _actions(m, policy, _dense(B), t)
+        G[:, t] = m.R[A[:, t], S[:, t]]
+        S[:, t + 1], o = sampler.step(S[:, t], A[:, t], rng)
+        if t + 1 < horizon:
+            B = _update(m, B, A[:, t], o, t)
+    return Rollout(S, A, G)
+
+
 def trace(m: Pomdp, policy: Policy, *, horizon: int, rng: np.random.Generator) -> list[Step]:
     """One run, step by step (for describing behaviour); same dynamics as :func:`evaluate`."""
     _check(m, policy, horizon)
