@@ -7,6 +7,7 @@ math it calls takes arrays and returns arrays.
 from __future__ import annotations
 
 import argparse
+import importlib
 import json
 import logging
 import os
@@ -26,6 +27,8 @@ log = logging.getLogger("layers")
 EPILOG_SOLVE = """example:
   layers solve kb/models/tiger.pomdp --solver qmdp --out tiger.npz
   layers solve Hallway2.pomdp --solver fib --time-limit 10 --json
+  layers solve kb/models/taxi.pomdp --solver hpomdp --out taxi.npz      (kb/models/taxi.hierarchy.toml)
+  layers solve kb/waiter --solver hpomdp --out waiter-h.npz             (the scenario's [hierarchy])
 """
 EPILOG_EVALUATE = """example:
   layers evaluate kb/models/tiger.pomdp tiger.npz --runs 5000 --horizon 100 --seed 1
@@ -53,11 +56,44 @@ def load_model(path: str):
     return cassandra.read(p)
 
 
+HIERARCHICAL = "hpomdp"
+"""The solver name of H-POMDP (seed 000): the subtasks of a hierarchy, each by its own solver."""
+
+
+def load_hierarchy(model_path: str, model, given: str | None):
+    """The action hierarchy for ``model``: the file ``given`` (--hierarchy), else the scenario's
+    ``[hierarchy]`` table (a kb directory), else ``NAME.hierarchy.toml`` beside ``NAME.pomdp``."""
+    from layers import kb
+
+    if given is not None:
+        return kb.load_hierarchy(given, model.actions)
+    p = Path(model_path)
+    if p.is_dir():
+        h = kb.load(p).hierarchy
+        if h is None:
+            raise CliError(f"{model_path}: the scenario has no [hierarchy] table; add one (hierarchy.toml) "
+                           "or give --hierarchy FILE")
+        return h
+    beside = p.with_name(f"{p.stem}.hierarchy.toml")
+    if beside.is_file():
+        return kb.load_hierarchy(beside, model.actions)
+    others = sorted(x.name for x in p.parent.glob(f"{p.stem}.*.toml"))
+    raise CliError(f"{model_path}: --solver {HIERARCHICAL} needs an action hierarchy: give --hierarchy FILE or "
+                   f"write {beside.name} beside the model" + (f" (found {', '.join(others)})" if others else ""))
+
+
 def _write_policy(policy, path: str, model, lower: float | None = None, upper: float | None = None) -> None:
     from layers.pomdp import policy_file
+    from layers.pomdp.hpomdp import HierarchicalPolicy, with_meta
     from layers.pomdp.model import fingerprint
     from layers.pomdp.policy import AlphaPolicy
 
+    if isinstance(policy, HierarchicalPolicy):
+        if path.endswith(".policy"):
+            raise CliError(f"{path}: SARSOP's .policy format holds one set of alpha vectors, not a hierarchy of "
+                           "them; write it in our format instead (e.g. policy.npz)")
+        policy_file.save_hierarchical(with_meta(policy, fingerprint=fingerprint(model)), path, model=model)
+        return
     if path.endswith(".policy"):
         if policy.meta.get("execution") == "most-likely-state":
             raise CliError(f"{path}: this policy is executed on the most likely state, which SARSOP's "
@@ -88,13 +124,15 @@ class _Progress:
 def cmd_solve(args: argparse.Namespace) -> int:
     from layers.pomdp import solvers
 
-    if args.solver not in solvers.SOLVERS:
+    names = [*solvers.SOLVERS, HIERARCHICAL]
+    if args.solver not in names:
         from layers.pomdp.model import suggest
 
         raise CliError(
-            f"--solver: unknown solver '{args.solver}'{suggest(args.solver, list(solvers.SOLVERS))}; "
-            f"expected one of {', '.join(solvers.SOLVERS)}"
+            f"--solver: unknown solver '{args.solver}'{suggest(args.solver, names)}; expected one of {', '.join(names)}"
         )
+    if args.hierarchy is not None and args.solver != HIERARCHICAL:
+        raise CliError(f"--hierarchy: only --solver {HIERARCHICAL} uses an action hierarchy")
     t0 = time.perf_counter()
     model = load_model(args.model)
     t_load = time.perf_counter() - t0
@@ -104,6 +142,8 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if model.discount >= 1.0 and args.horizon is None:
         raise CliError(f"{args.model}: discount is 1, so no infinite-horizon value exists; "
                        "give --horizon H to solve for H steps")
+    if args.solver == HIERARCHICAL:
+        return _solve_hierarchical(args, model)
     precision = args.precision if args.precision is not None else solvers.default_precision(args.solver)
     lim = solvers.Limits(args.time_limit, precision, args.horizon, _Progress(not args.json))
     t1 = time.perf_counter()
@@ -135,6 +175,43 @@ def cmd_solve(args: argparse.Namespace) -> int:
               + ("" if summary["converged"] in (None, True) else " (stopped before converging)"))
         if args.out:
             print(f"policy written to {args.out}")
+    return 0
+
+
+def _solve_hierarchical(args: argparse.Namespace, model) -> int:
+    """``solve --solver hpomdp``: every subtask bottom-up, then a table of their sizes."""
+    from layers.pomdp import hpomdp
+
+    if args.horizon is not None:
+        raise CliError(f"--horizon: --solver {HIERARCHICAL} solves the discounted infinite-horizon subtasks")
+    h = load_hierarchy(args.model, model, args.hierarchy)
+    settings = hpomdp.Settings(precision=args.precision, time_limit_s=args.time_limit)
+    t1 = time.perf_counter()
+    policy = hpomdp.solve(model, h, settings)
+    elapsed = time.perf_counter() - t1
+    if args.out:
+        _write_policy(policy, args.out, model)
+    keys = ("task", "solver", "precision", "actions", "states", "reduced_states", "observations",
+            "reduced_observations", "vectors", "time_s")
+    subtasks = [{k: r[k] for k in keys} for r in policy.meta["subtasks"]]
+    summary = {
+        "model": args.model, "solver": HIERARCHICAL, "states": model.n_states, "actions": model.n_actions,
+        "observations": model.n_observations, "lower": None, "upper": None, "time_s": round(elapsed, 6),
+        "alpha_vectors": len(policy), "policy": args.out, "value": policy.value(model.initial),
+        "bound": None, "converged": None, "root": h.root, "subtasks": subtasks,
+    }
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    print(f"{'task':<16} {'solver':<8} {'actions':>7} {'states':>12} {'observations':>14} {'vectors':>7} {'time':>9}")
+    for r in subtasks:
+        print(f"{r['task']:<16} {r['solver']:<8} {r['actions']:>7} {r['states']:>5} -> {r['reduced_states']:<4} "
+              f"{r['observations']:>6} -> {r['reduced_observations']:<5} {r['vectors']:>7} {r['time_s']:>8.3f}s")
+    print(f"{HIERARCHICAL}: {len(subtasks)} subtasks solved bottom-up in {elapsed:.2f} s, {len(policy)} alpha vectors; "
+          f"root value {summary['value']:.6g} at the initial belief (an estimate on the root's abstract model, "
+          "not a bound)")
+    if args.out:
+        print(f"policy written to {args.out}")
     return 0
 
 
@@ -192,6 +269,12 @@ def cmd_kb_export(args: argparse.Namespace) -> int:
 
 
 # the parser ------------------------------------------------------------------------------
+EXPERIMENTS = {
+    "hierarchy": ("layers.experiment.hierarchy", "H-POMDP against the flat POMDP and the MDP (seed 000, section 4)"),
+}
+"""``layers experiment NAME``: the module of each experiment (it has add_arguments(parser) and run(args))."""
+
+
 def _positive_int(text: str) -> int:
     try:
         value = int(text)
@@ -218,7 +301,12 @@ def build_parser() -> argparse.ArgumentParser:
                        description="Solve MODEL with a solver: " + "; ".join(
                            f"{k}: {d}" for k, (_, d) in solvers.SOLVERS.items()))
     s.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file or a kb scenario directory")
-    s.add_argument("--solver", required=True, metavar="NAME", help=f"one of: {', '.join(solvers.SOLVERS)}")
+    s.add_argument("--solver", required=True, metavar="NAME",
+                   help=f"one of: {', '.join(solvers.SOLVERS)}; or {HIERARCHICAL}: H-POMDP (seed 000), each subtask "
+                        "of an action hierarchy by the solver the hierarchy names (default exact)")
+    s.add_argument("--hierarchy", default=None, metavar="FILE",
+                   help=f"the action hierarchy for --solver {HIERARCHICAL} (a TOML file with a [hierarchy] table; "
+                        "default: the scenario's [hierarchy], or NAME.hierarchy.toml beside NAME.pomdp)")
     s.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="stop after SEC seconds")
     s.add_argument("--precision", type=float, default=None, metavar="EPS",
                    help="stop when upper - lower at the initial belief is below EPS (default: 1e-6 for the "
@@ -227,7 +315,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="a finite horizon of H steps: the H-step problem for 'exact'; for the "
                         "value-iteration solvers, the step count of an undiscounted model (required there)")
     s.add_argument("--out", default=None, metavar="POLICY",
-                   help="write the policy: ours (.npz) or SARSOP's XML when the name ends in .policy")
+                   help="write the policy: ours (.npz) or SARSOP's XML when the name ends in .policy "
+                        f"(a {HIERARCHICAL} policy: our hierarchical .npz only)")
     s.add_argument("--json", action="store_true", help="print one JSON object instead of a summary")
     s.set_defaults(func=cmd_solve)
 
@@ -235,7 +324,7 @@ def build_parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter,
                        description="Simulate POLICY on MODEL and report the mean discounted return with its 95% interval.")
     e.add_argument("model", metavar="MODEL", help="a Cassandra .POMDP file or a kb scenario directory")
-    e.add_argument("policy", metavar="POLICY", help="a policy file: ours (.npz) or SARSOP's .policy XML")
+    e.add_argument("policy", metavar="POLICY", help="a policy file: ours (.npz, flat or hierarchical) or SARSOP's .policy XML")
     e.add_argument("--runs", type=_positive_int, default=1000, metavar="N", help="number of runs (default 1000)")
     e.add_argument("--horizon", type=_positive_int, default=100, metavar="H", help="steps per run (default 100)")
     e.add_argument("--seed", type=int, default=0, metavar="K", help="random seed (default 0)")
@@ -258,6 +347,16 @@ def build_parser() -> argparse.ArgumentParser:
     ke.add_argument("--format", choices=["pomdp"], default="pomdp", help="output format (Cassandra's .POMDP)")
     ke.add_argument("out", metavar="OUT", help="the file to write")
     ke.set_defaults(func=cmd_kb_export)
+
+    x = sub.add_parser("experiment", help="run one of the papers' experiments",
+                       description="Run an experiment and print its table (or --json).")
+    xsub = x.add_subparsers(dest="experiment", required=True, metavar="NAME")
+    for name, (module, text) in EXPERIMENTS.items():
+        mod = importlib.import_module(module)
+        xp = xsub.add_parser(name, help=text, description=(mod.__doc__ or text).split("\n\n")[0],
+                             epilog=getattr(mod, "EPILOG", None), formatter_class=argparse.RawDescriptionHelpFormatter)
+        mod.add_arguments(xp)
+        xp.set_defaults(func=mod.run)
 
     from layers.runtime.commands import add_commands  # run, router, launch, demo, record, replay, info
 

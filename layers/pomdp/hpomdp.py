@@ -16,7 +16,12 @@ where π_j(s) is the primitive action that top-down execution from j reaches at 
 themselves those of that primitive, so this is the paper's recursion). In eq. 6, s is the state
 the observation is made in (the arrival state s' of ``Z``), as the paper writes it.
 
-Each subtask may be solved by any solver of :mod:`layers.pomdp.solvers`; with
+Each subtask may be solved by any solver of :mod:`layers.pomdp.solvers`. A subtask below the
+root is queried wherever execution takes the belief (3.4) and at every point belief e_s
+(eqs. 5-7), not only where its own actions lead from b_0 (a Put subtask that cannot pick up
+would never see a passenger aboard), so by default it is solved from the uniform belief: a
+point-based solver optimises the beliefs reachable from its start, and exact solvers do not
+care. The root is solved from b_0. With
 ``Hierarchy.abstraction`` it is first minimised (3.5, :mod:`layers.pomdp.abstraction`), solved
 on the smaller model, and its alpha vectors are lifted back to the full state space, so that
 every local policy is defined over the full belief space (3.4).
@@ -188,15 +193,24 @@ def subtask_model(m: Pomdp, h: Hierarchy, task: str, below: Mapping[str, LocalPo
                  name=f"{m.name}/{task}")
 
 
+START = ("uniform", "initial")
+
+
 @dataclass(frozen=True)
 class Settings:
     """How each subtask is solved when the hierarchy does not say: solver, precision, and the
-    time limit and seed passed to every subtask's solver."""
+    time limit and seed passed to every subtask's solver; ``start`` is the belief the subtasks
+    below the root are solved from ("uniform", or the model's "initial" b_0; module doc)."""
 
     solver: str = DEFAULT_SOLVER
     precision: float | None = None
     time_limit_s: float | None = None
     seed: int = 0
+    start: str = "uniform"
+
+    def __post_init__(self) -> None:
+        if self.start not in START:
+            raise ValueError(f"start: {self.start!r}, expected one of {START}")
 
 
 def solve_subtask(sub: Pomdp, solver: str, precision: float, settings: Settings, abstraction: bool
@@ -232,8 +246,11 @@ def solve(m: Pomdp, h: Hierarchy, settings: Settings = Settings()) -> Hierarchic
     local: dict[str, LocalPolicy] = {}
     reports = []
     start_wall, start_cpu = time.perf_counter(), time.process_time()
+    uniform = np.full(m.n_states, 1.0 / m.n_states)
     for task in h.bottom_up():
         sub = subtask_model(m, h, task, local)
+        if task != h.root and settings.start == "uniform":
+            sub = sub.replace(initial=uniform)
         solver = h.solver_of(task, settings.solver)
         precision = h.precision_of(task, settings.precision if settings.precision is not None
                                    else solvers.default_precision(solver))

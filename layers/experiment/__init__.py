@@ -1,0 +1,1 @@
+"""Experiments: scoring from ground truth, the papers' experiments, their tables and plots."""
