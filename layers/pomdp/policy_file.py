@@ -1,4 +1,4 @@
-"""Alpha-vector policies on disk: our own ``.policy.npz`` format and SARSOP's ``.policy`` XML.
+"""Alpha-vector policies on disk: our own ``.policy.npz`` format (flat or hierarchical) and SARSOP's ``.policy`` XML.
 
 Our format (``save`` / ``load``)
 --------------------------------
