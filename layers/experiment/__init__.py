@@ -6,7 +6,9 @@
   (seed 001, VI.C's tables and more), pure;
 - :mod:`layers.experiment.memory`: the whole system in one process on ``MemoryBus``;
 - :mod:`layers.experiment.waiter`: ``layers experiment waiter`` (controllers x seeds x worlds);
-- :mod:`layers.experiment.report`: ``layers report FILE.mcap`` (tables and plots of one run).
+- :mod:`layers.experiment.report`: ``layers report FILE.mcap`` (tables and plots of one run);
+- :mod:`layers.experiment.hierarchy`: ``layers experiment hierarchy`` (seed 000's experiments: H-POMDP
+  against the flat POMDP and the MDP).
 
 Decision quality is scored from ``sim/truth/...`` and what the robot executed, never from the
 robot's own belief.

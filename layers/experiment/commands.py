@@ -380,7 +380,8 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     add_report_arguments(r)
     r.set_defaults(func=cmd_report)
     e = sub.add_parser("experiment", help="compare controllers on simulated runs, scored from ground truth",
-                       description="Experiments: 'waiter' (seed 001, VI: the controllers side by side).")
+                       description="Experiments: 'waiter' (seed 001, VI: the controllers side by side); "
+                       "'hierarchy' (seed 000: H-POMDP against the flat POMDP and the MDP).")
     esub = e.add_subparsers(dest="experiment", required=True, metavar="EXPERIMENT")
     w = esub.add_parser("waiter", help="FSM, MDP, POMDP and filterPOMDP on the waiter scenario (seed 001, VI)",
                         epilog=EPILOG_EXPERIMENT, formatter_class=RAW,
@@ -389,3 +390,10 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                         "simulator's ground truth.")
     add_experiment_arguments(w)
     w.set_defaults(func=cmd_experiment_waiter)
+    from layers.experiment import hierarchy
+
+    h = esub.add_parser("hierarchy", help="H-POMDP against the flat POMDP and the MDP (seed 000, section 4)",
+                        description=(hierarchy.__doc__ or "").split("\n\n")[0], epilog=hierarchy.EPILOG,
+                        formatter_class=RAW)
+    hierarchy.add_arguments(h)
+    h.set_defaults(func=hierarchy.run)

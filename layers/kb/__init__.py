@@ -13,8 +13,8 @@ Every problem in a kb file raises :class:`KbError`, naming file, line, key and w
 
 from layers.kb.errors import KbError
 from layers.kb.library import find, find_model, scenarios
-from layers.kb.loader import load
+from layers.kb.loader import load, load_hierarchy
 from layers.kb.rules import CompileReport, Factor, RuleEffect, compile_model
 from layers.kb.scenario import Scenario
 
-__all__ = ["KbError", "find", "find_model", "scenarios", "load", "compile_model", "CompileReport", "Factor", "RuleEffect", "Scenario"]
+__all__ = ["KbError", "find", "find_model", "scenarios", "load", "load_hierarchy", "compile_model", "CompileReport", "Factor", "RuleEffect", "Scenario"]

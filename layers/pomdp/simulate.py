@@ -225,7 +225,8 @@ def ci95(values) -> float:
 
 
 def walk(
-    m: Pomdp, choose: Callable[[int, Beliefs], np.ndarray], *, runs: int, horizon: int, rng: np.random.Generator
+    m: Pomdp, choose: Callable[[int, Beliefs], np.ndarray], *, runs: int, horizon: int, rng: np.random.Generator,
+    last: Callable[[np.ndarray], None] | None = None,
 ) -> Iterator[tuple[int, np.ndarray, Beliefs, np.ndarray]]:
     """The steps of ``runs`` simulated runs of ``horizon`` steps (module doc), as they happen.
 
@@ -233,7 +234,8 @@ def walk(
     matrix for a sparse model whose b_0 has a small support) for one action per run, then yields
     (t, s_t, B_t, a_t); the runs move on when the next step is asked for, so the draws from
     ``rng`` are the same whoever consumes the steps. The last step is yielded without its
-    transition (it cannot change a return).
+    transition (it cannot change a return), unless ``last`` is given: then the last transition
+    is drawn too and ``last(s_H)`` called with the states it ends in.
     """
     sampler = Sampler(m)
     s = sampler.start(runs, rng)
@@ -242,6 +244,8 @@ def walk(
         a = choose(t, B)
         yield t, s, B, a
         if t + 1 == horizon:
+            if last is not None:
+                last(sampler.step(s, a, rng)[0])
             break
         s, o = sampler.step(s, a, rng)
         B = _update(m, B, a, o, t)
@@ -265,6 +269,32 @@ def evaluate(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.rando
     )
     log.debug("evaluated on %s: %s", m.name, result)
     return result
+
+
+@dataclass(frozen=True)
+class Rollout:
+    """N runs of H steps, every step kept: ``states`` (N, H + 1) holds s_0 .. s_H, ``actions``
+    (N, H) a_0 .. a_{H−1} and ``rewards`` (N, H) r_t = R[a_t, s_t] (undiscounted)."""
+
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+
+
+def rollout(m: Pomdp, policy: Policy, *, runs: int, horizon: int, rng: np.random.Generator) -> Rollout:
+    """``runs`` runs of ``horizon`` steps with every state, action and reward recorded (for
+    scoring events such as reaching a goal); same dynamics and draws as :func:`evaluate`."""
+    if not isinstance(runs, (int, np.integer)) or runs < 1:
+        raise ValueError(f"runs: {runs!r}, expected at least 1")
+    _check(m, policy, horizon)
+    S = np.empty((runs, horizon + 1), dtype=np.int64)
+    A = np.empty((runs, horizon), dtype=np.int64)
+    G = np.empty((runs, horizon))
+    choose = lambda t, B: _actions(m, policy, _dense(B), t)  # noqa: E731
+    for t, s, _, a in walk(m, choose, runs=runs, horizon=horizon, rng=rng,
+                           last=lambda s_h: S.__setitem__((slice(None), horizon), s_h)):
+        S[:, t], A[:, t], G[:, t] = s, a, m.R[a, s]
+    return Rollout(S, A, G)
 
 
 def trace(m: Pomdp, policy: Policy, *, horizon: int, rng: np.random.Generator) -> list[Step]:
