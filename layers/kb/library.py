@@ -42,7 +42,8 @@ def search_path(environ=os.environ) -> list[Path]:
 
 
 def _is_scenario(path: Path) -> bool:
-    return path.is_dir() and any(path.glob("*.toml"))
+    # ``models/`` holds model files (and the hierarchies over them), not a scenario
+    return path.is_dir() and path.name != "models" and any(path.glob("*.toml"))
 
 
 def find(name: Path | str, environ=os.environ) -> Path:

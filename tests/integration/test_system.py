@@ -27,7 +27,7 @@ def run(tmp_path_factory):
 def test_every_process_ran_and_stopped(run):
     summary, record, groups = run
     assert set(summary["processes"]) == {"router", "recorder", "filter", "reasoner", "sequencer", "speech",
-                                         "activity", "sim"}
+                                         "activity", "viz", "sim"}
     assert all(p["exit"] in (0, None, -15) for p in summary["processes"].values()), summary["processes"]
     assert summary["events"] == []
     assert summary["simulated_s"] == pytest.approx(MINUTES * 60, abs=0.1)
@@ -80,4 +80,4 @@ def test_info_summarises_the_recording(run):
                            "minutes": str(MINUTES)}
     by_topic = {c["topic"]: c for c in info["channels"]}
     assert by_topic["robot/filter/belief"]["messages"] == len(stamps(record, "filter/belief"))
-    assert by_topic["robot/filter/belief"]["schema"] == "Belief"
+    assert by_topic["robot/filter/belief"]["schema"] == "layers.Belief"

@@ -54,7 +54,7 @@ def test_a_node_that_raises_exits_with_status_1(spawn, router):
 def test_unknown_and_unwritten_processes_fail_with_one_line(capsys, monkeypatch):
     assert main(["run", "filtr"]) == 2
     assert capsys.readouterr().err == ("layers run: unknown process 'filtr'; did you mean 'filter'? (processes: "
-                                       "activity, filter, reasoner, recorder, sequencer, sim, speech)\n")
+                                       "activity, filter, reasoner, recorder, sequencer, sim, speech, viz)\n")
     monkeypatch.setenv("LAYERS_NODES", "ghost=tests.runtime.not_written:make_node")
     assert main(["run", "ghost"]) == 2
     assert capsys.readouterr().err == ("layers run: process 'ghost' is not available: "
