@@ -39,7 +39,7 @@ CONTROLLERS: dict[str, Controller] = {c.name: c for c in (
     Controller("mdp", "mdp", True, "MDP"),
     Controller("pomdp", "pomdp", True, "POMDP"),
     Controller("fpomdp", "fpomdp", True, "fPOMDP"),
-    Controller("hpomdp", "fpomdp", True, "H-POMDP", available=False),
+    Controller("hpomdp", "fpomdp", True, "H-POMDP"),
 )}
 DEFAULT = "fpomdp"
 

@@ -7,7 +7,9 @@ fpomdp   a* = actions[argmax_k alpha_k · b], V(b) = max_k alpha_k · b    alpha
 pomdp    the same policy; only the belief differs (the filter's Bayes
          update with the static model instead of fused feature filters)
 mdp      s* = argmax_s b(s); a* = argmax_a Q[a, s*], V = Q[a*, s*]      Q of the ``mdp`` solver
-hpomdp   hierarchical policy, top-down (seed 000): not available yet
+hpomdp   top-down through the action hierarchy (seed 000, 3.4): at     a hierarchical policy
+         each task the local policy's child at b, until a primitive;   (``--solver hpomdp``)
+         V = the root's value; the tasks traversed are ``path``
 fsm      no reasoner: the sequencer runs the ``fsm`` program
 ======== ============================================================ ===========================
 
@@ -26,6 +28,7 @@ from typing import Sequence
 import numpy as np
 
 from layers import controllers
+from layers.pomdp.hpomdp import HierarchicalPolicy
 from layers.pomdp.model import Pomdp
 from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
@@ -52,11 +55,13 @@ class BeliefError(ValueError):
 
 @dataclass(frozen=True)
 class Choice:
-    """The action chosen (index and name) and the value the policy gives the belief."""
+    """The action chosen (index and name), the value the policy gives the belief, and for a
+    hierarchical policy the abstract tasks traversed to it (root first)."""
 
     action: int
     name: str
     value: float
+    path: tuple[str, ...] = ()
 
 
 def check_belief(states: Sequence[str], expected: Sequence[str], probs: Sequence[float]) -> np.ndarray:
@@ -89,17 +94,19 @@ def check_belief(states: Sequence[str], expected: Sequence[str], probs: Sequence
 
 
 class Controller:
-    """Decides with an alpha-vector policy (``alpha``) or on the most likely state (``mls``)."""
+    """Decides with an alpha-vector policy (``alpha``), on the most likely state (``mls``) or
+    top-down through a hierarchical policy (``hierarchical``)."""
 
     def __init__(self, name: str, states: Sequence[str], actions: Sequence[str], *,
                  vectors: np.ndarray | None = None, vector_actions: np.ndarray | None = None,
-                 Q: np.ndarray | None = None) -> None:
+                 Q: np.ndarray | None = None, hierarchical: HierarchicalPolicy | None = None) -> None:
         self.name = name
         self.states = tuple(states)
         self.actions = tuple(actions)
-        if (vectors is None) == (Q is None):
-            raise ControllerError(f"controller '{name}': give alpha vectors or Q, not both or neither")
-        self.kind = "alpha" if vectors is not None else "mls"
+        if sum(x is not None for x in (vectors, Q, hierarchical)) != 1:
+            raise ControllerError(f"controller '{name}': give alpha vectors, Q or a hierarchical policy (one of them)")
+        self.kind = "alpha" if vectors is not None else "mls" if Q is not None else "hierarchical"
+        self._H = hierarchical
         if vectors is not None:
             self._V = np.ascontiguousarray(vectors, dtype=float)
             self._A = np.asarray(vector_actions, dtype=np.int64)
@@ -113,6 +120,9 @@ class Controller:
 
     def decide_array(self, b: np.ndarray) -> Choice:
         """The choice for a checked belief array (S,) in the model's state order."""
+        if self.kind == "hierarchical":
+            a, path, value = self._H.decide(b)
+            return Choice(a, self.actions[a], value, path)
         if self.kind == "alpha":
             scores = self._V @ b  # alpha_k · b for every k
             k = int(np.argmax(scores))
@@ -136,10 +146,19 @@ def check_controller(name: str) -> str:
     return name
 
 
-def make_controller(name: str, policy: AlphaPolicy, model: Pomdp) -> Controller:
+def make_controller(name: str, policy: AlphaPolicy | HierarchicalPolicy, model: Pomdp) -> Controller:
     """The controller ``name`` over ``policy`` for ``model`` (see the module doc)."""
     check_controller(name)
     policy.check(model.n_states, model.n_actions)
+    if (name == "hpomdp") != isinstance(policy, HierarchicalPolicy):
+        raise ControllerError(
+            f"controller 'hpomdp' needs a hierarchical policy (solve with --solver hpomdp)" if name == "hpomdp" else
+            f"controller '{name}' needs a flat policy, got a hierarchical one (it is the hpomdp controller's)")
+    if isinstance(policy, HierarchicalPolicy):
+        if tuple(policy.actions) != tuple(model.actions):
+            raise ControllerError(f"hierarchical policy: made for actions {list(policy.actions)}, the model has "
+                                  f"{list(model.actions)}")
+        return Controller(name, model.states, model.actions, hierarchical=policy)
     mls = policy.meta.get("execution") == "most-likely-state"
     if name == "mdp":
         if not mls:

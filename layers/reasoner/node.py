@@ -43,6 +43,10 @@ log = logging.getLogger(__name__)
 
 DECIDE = "reasoner/decide"
 DECISION = "reasoner/decision"
+HIERARCHICAL = "hpomdp"
+"""The solver name of H-POMDP policies (``layers solve --solver hpomdp``)."""
+HIERARCHICAL_POLICY = "policy-hpomdp.npz"
+"""The hierarchical policy shipped with a scenario, beside its flat ``policy.npz``."""
 
 
 class ReasonerNode(Node):
@@ -94,7 +98,7 @@ class ReasonerNode(Node):
             log.warning("decide at %d ns: %s", request.stamp_ns, exc)
             raise  # the bus counts it and sends the error reply
         decision = Decision(stamp_ns=request.stamp_ns, action=choice.name, value=choice.value,
-                            belief_stamp_ns=belief.stamp_ns)
+                            belief_stamp_ns=belief.stamp_ns, path=choice.path)
         self.decisions += 1
         if self._bus is not None:
             self._bus.publish(DECISION, decision)
@@ -208,11 +212,24 @@ def build(scenario: str | Path, controller: str, *, solver: str | None = None, t
             raise ControllerError(f"controller 'mdp' runs the MDP policy; --solver {solver} does not give one "
                                   "(leave --solver out, or use --solver mdp)")
         solver = "mdp"
+    if controller == "hpomdp":
+        if solver not in (None, HIERARCHICAL):
+            raise ControllerError(f"controller 'hpomdp' runs a hierarchical policy; --solver {solver} does not "
+                                  "give one (leave --solver out: each subtask is solved as the hierarchy says)")
+        if improve:
+            raise ControllerError("--improve: the hpomdp controller's hierarchical policy is not improved in the "
+                                  "background; solve it with 'layers solve SCENARIO --solver hpomdp'")
+        solver = HIERARCHICAL
+        if solve is None:
+            try:
+                solve = policy_store.hierarchical_solve(root)
+            except policy_store.PolicyMismatch as exc:
+                raise ControllerError(str(exc)) from None
     solver = solver or policy_store.default_solver()
-    if solver not in solvers.SOLVERS:
+    if solver not in solvers.SOLVERS and solver != HIERARCHICAL:
         raise ControllerError(f"--solver: unknown solver '{solver}'{suggest(solver, list(solvers.SOLVERS))}; "
                               f"expected one of {', '.join(solvers.SOLVERS)}")
-    kb_policy = root / "policy.npz" if controller != "mdp" else None
+    kb_policy = {"mdp": None, "hpomdp": root / HIERARCHICAL_POLICY}.get(controller, root / "policy.npz")
     kwargs = {} if solve is None else {"solve": solve}
     loaded = policy_store.load_or_solve(model, solver=solver, time_limit_s=time_limit_s,
                                         cache=policy_store.cache_dir(cache), policy_path=policy,

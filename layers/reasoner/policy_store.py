@@ -12,8 +12,9 @@ numbers), which :func:`save` writes into the policy's meta beside the solver's n
    records a fingerprint, carry the model's; otherwise :class:`PolicyMismatch` is raised (never
    a silent fallback: the user asked for that file);
 2. the cache file of (model, solver);
-3. the policy shipped with the scenario (``kb/{scenario}/policy.npz``), if its fingerprint is the
-   model's (a kb edited since it was solved is not used);
+3. the policy shipped with the scenario (``kb/{scenario}/policy.npz``, and
+   ``policy-hpomdp.npz`` for the hpomdp controller's hierarchical policy), if its fingerprint
+   is the model's (a kb edited since it was solved is not used);
 4. a fresh solve by ``solver`` for ``time_limit_s`` seconds, written to the cache (atomically:
    a temporary file renamed into place, so a reader never sees half a file).
 
@@ -30,7 +31,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping
 
-from layers.pomdp import policy_file, solvers
+from layers.pomdp import hpomdp, policy_file, solvers
+from layers.pomdp.hpomdp import HierarchicalPolicy, with_meta
 from layers.pomdp.model import Pomdp, fingerprint
 from layers.pomdp.policy import AlphaPolicy
 
@@ -61,7 +63,7 @@ class PolicyMismatch(ValueError):
 class Loaded:
     """A policy, where it came from (one of :data:`SOURCES`), its file and solver."""
 
-    policy: AlphaPolicy
+    policy: AlphaPolicy | HierarchicalPolicy
     source: str
     path: Path | None
     solver: str
@@ -101,7 +103,10 @@ def save(policy: AlphaPolicy, path: str | os.PathLike, model: Pomdp, solver: str
     os.close(fd)
     os.chmod(tmp, 0o644)  # mkstemp makes it private; a policy is no secret
     try:
-        policy_file.save(AlphaPolicy(policy.vectors, policy.actions, meta), tmp, model=model)
+        if isinstance(policy, HierarchicalPolicy):
+            policy_file.save_hierarchical(with_meta(policy, **meta), tmp, model=model)
+        else:
+            policy_file.save(AlphaPolicy(policy.vectors, policy.actions, meta), tmp, model=model)
         os.replace(tmp, path)
     finally:
         if os.path.exists(tmp):
@@ -164,12 +169,35 @@ def load_or_solve(model: Pomdp, *, solver: str, time_limit_s: float | None, cach
     solved = solve(model, solver, solvers.Limits(time_limit_s=time_limit_s))
     meta = {**solved.policy.meta, "lower": solved.lower, "upper": solved.upper, "fingerprint": fp}
     meta.setdefault("solver", solver)
-    policy = AlphaPolicy(solved.policy.vectors, solved.policy.actions, meta)
+    policy = _with_meta(solved.policy, meta)
     try:
         save(policy, cached, model, solver, fp)
     except OSError as exc:
         log.warning("cannot cache the policy in %s: %s", cached, exc)
     return Loaded(policy, "solved", cached, solver, fp)
+
+
+def _with_meta(policy: AlphaPolicy | HierarchicalPolicy, meta: dict) -> AlphaPolicy | HierarchicalPolicy:
+    if isinstance(policy, HierarchicalPolicy):
+        return with_meta(policy, **meta)
+    return AlphaPolicy(policy.vectors, policy.actions, meta)
+
+
+def hierarchical_solve(root: str | os.PathLike) -> Callable[[Pomdp, str, solvers.Limits], solvers.Solved]:
+    """A ``solve`` for :func:`load_or_solve` that solves scenario ``root``'s action hierarchy
+    (its ``[hierarchy]`` table) bottom-up, each subtask for at most the time limit."""
+    from layers import kb
+
+    sc = kb.load(root)
+    if sc.hierarchy is None:
+        raise PolicyMismatch(Path(root), "the scenario has no [hierarchy] table, which the hpomdp controller needs "
+                             "(add one: hierarchy.toml)")
+
+    def solve(model: Pomdp, _solver: str, limits: solvers.Limits) -> solvers.Solved:
+        p = hpomdp.solve(model, sc.hierarchy, hpomdp.Settings(time_limit_s=limits.time_limit_s))
+        return solvers.Solved(p, None, None)
+
+    return solve
 
 
 def ship(root: str | os.PathLike, solver: str, time_limit_s: float | None) -> Loaded:

@@ -65,8 +65,7 @@ def test_pomdp_and_fpomdp_use_the_alpha_vectors():
 
 def test_controller_names_and_kinds_of_policy():
     tiger = tiger_model()
-    with pytest.raises(ControllerError, match="controller 'hpomdp' is not available yet"):
-        check_controller("hpomdp")
+    assert check_controller("hpomdp") == "hpomdp"
     with pytest.raises(ControllerError, match="controller 'fsm' needs no reasoner"):
         check_controller("fsm")
     with pytest.raises(ControllerError, match="unknown controller 'fpomdb'; did you mean 'fpomdp'"):
@@ -74,7 +73,7 @@ def test_controller_names_and_kinds_of_policy():
     fib = solvers.solve(tiger, "qmdp", solvers.Limits()).policy
     with pytest.raises(ControllerError, match="controller 'mdp' needs the MDP's Q-values .* solver 'qmdp'"):
         make_controller("mdp", fib, tiger)
-    with pytest.raises(ControllerError, match="give alpha vectors or Q"):
+    with pytest.raises(ControllerError, match="give alpha vectors, Q or a hierarchical policy"):
         Controller("x", STATES, ACTIONS)
 
 
@@ -112,3 +111,25 @@ def test_the_controller_is_pure_it_imports_no_transport_clock_or_io():
     names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
     names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
     assert not {n for n in names if n.startswith(("layers.transport", "time", "os", "threading", "zenoh"))}
+
+
+def test_hpomdp_decides_top_down_and_says_the_tasks_it_went_through():
+    """The hierarchical policy's primitive action at b, the root's value, and the abstract tasks
+    traversed (root first) in ``Choice.path``; each kind of policy only with its controller."""
+    from layers.pomdp import hpomdp
+    from layers.pomdp.hierarchy import Task, build
+    from tests.pomdp.test_mdp import random_model
+
+    m = random_model(2, 4, 4, 2, 0.9)
+    h = build([Task("root", ("g", m.actions[3])), Task("g", ("h", m.actions[2])), Task("h", m.actions[:2])], m.actions)
+    p = hpomdp.solve(m, h, hpomdp.Settings(solver="qmdp"))
+    c = make_controller("hpomdp", p, m)
+    for b in np.random.default_rng(1).dirichlet(np.ones(m.n_states), 50):
+        choice = c.decide(m.states, b)
+        a, path, value = p.decide(b)
+        assert (choice.action, choice.name, choice.path, choice.value) == (a, m.actions[a], path, value)
+        assert path[0] == "root" and (m.actions[a] in m.actions[:2]) == (path[-1:] == ("h",))
+    with pytest.raises(ControllerError, match="controller 'hpomdp' needs a hierarchical policy"):
+        make_controller("hpomdp", p.local["root"].policy, m)
+    with pytest.raises(ControllerError, match="controller 'fpomdp' needs a flat policy"):
+        make_controller("fpomdp", p, m)

@@ -149,15 +149,12 @@ def test_the_mdp_controller_solves_the_mdp_and_acts_on_the_most_likely_state(sce
         rnode.build(scenario, "mdp", solver="fib", cache=tmp_path / "c")
 
 
-def test_flags_make_the_node_and_hpomdp_is_not_available_yet(scenario, tmp_path):
+def test_flags_make_the_node(scenario, tmp_path):
     parser = processes.parser("reasoner")
     args = parser.parse_args(["--scenario", str(scenario), "--controller", "pomdp", "--solver", "qmdp",
                               "--time-limit", "5", "--cache", str(tmp_path / "c")])
     n = rnode.make_node(args)
     assert n.name == "reasoner" and n.controller.name == "pomdp" and n.source == "solved"
-    args = parser.parse_args(["--scenario", str(scenario), "--controller", "hpomdp"])
-    with pytest.raises(ControllerError, match="controller 'hpomdp' is not available yet"):
-        rnode.make_node(args)
     with pytest.raises(ControllerError, match="--solver: unknown solver 'qmpd'; did you mean 'qmdp'"):
         rnode.build(scenario, "fpomdp", solver="qmpd", cache=tmp_path / "c")
     with pytest.raises(ValueError, match="nowhere: no such scenario directory"):
@@ -206,3 +203,29 @@ def test_improve_swaps_in_a_policy_guaranteed_better_and_caches_it(scenario, tmp
     with pytest.raises(ControllerError, match="--improve: the mdp controller's policy is exact"):
         rnode.build(scenario, "mdp", cache=tmp_path / "c", improve=True)
 
+
+
+def test_hpomdp_solves_the_scenarios_hierarchy_caches_it_and_says_the_path(scenario, tmp_path):
+    """No hierarchical policy shipped (the fixture copies no .npz): the reasoner solves the
+    scenario's [hierarchy] (each subtask for at most the time limit), caches it, finds it in the
+    cache next time, and publishes the tasks traversed with each decision."""
+    n = rnode.build(scenario, "hpomdp", time_limit_s=1.0, cache=tmp_path / "c")
+    assert n.source == "solved" and n.controller.kind == "hierarchical" and n.loaded.solver == "hpomdp"
+    again = rnode.build(scenario, "hpomdp", time_limit_s=1.0, cache=tmp_path / "c")
+    assert again.source == "cache"
+    bus = MemoryBus()
+    n.start(bus.peer("reasoner"))
+    try:
+        m = n.model
+        b = np.zeros(m.n_states)
+        b[m.states.index("wait_wants")] = 1.0
+        d = bus.peer("sequencer").query(rnode.DECIDE, DecideRequest(stamp_ns=0, belief=Belief(
+            stamp_ns=0, states=m.states, probs=tuple(b.tolist()))), Decision, 5.0)
+        assert d.path[0] == "serve" and d.action in m.actions
+    finally:
+        n.close()
+    with pytest.raises(ControllerError, match="controller 'hpomdp' runs a hierarchical policy; --solver fib"):
+        rnode.build(scenario, "hpomdp", solver="fib", cache=tmp_path / "c")
+    (scenario / "hierarchy.toml").unlink()
+    with pytest.raises(ControllerError, match=r"has no \[hierarchy\] table"):
+        rnode.build(scenario, "hpomdp", cache=tmp_path / "d")

@@ -235,8 +235,8 @@ def test_flags_build_the_node():
     assert n.executive.mode == "fsm" and n.executive.config.stale_ns == 250 * MS
     n = snode.make_node(parser.parse_args(["--scenario", str(WAITER), "--safe-action", "goto_wait"]))
     assert n.executive.config.safe_action == "goto_wait" and n.decide_timeout_s == 0.5
-    with pytest.raises(ValueError, match="controller 'hpomdp' is not available yet"):
-        snode.make_node(parser.parse_args(["--controller", "hpomdp"]))
+    n = snode.make_node(parser.parse_args(["--controller", "hpomdp"]))   # asks the reasoner, as fpomdp does
+    assert n.executive.mode != "fsm"
     with pytest.raises(ValueError, match="safe action 'nap' is not an action of the scenario"):
         snode.make_node(parser.parse_args(["--safe-action", "nap"]))
 
