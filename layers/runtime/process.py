@@ -8,7 +8,9 @@ touches Zenoh: the same node runs on ZenohBus, MemoryBus and ReplayBus.
 
 :func:`run_process` is what ``layers run NAME`` does with a node:
 
-1. open a :class:`~layers.transport.zenoh_bus.ZenohBus` from the shared transport flags;
+1. open a :class:`~layers.transport.zenoh_bus.ZenohBus` from the shared transport flags and
+   attach a :class:`~layers.transport.fault_injector.FaultInjector` to it (fault injection:
+   ``layers inject``, ``layers launch --faults``);
 2. install SIGINT/SIGTERM handlers that set ``stop``;
 3. :func:`serve` the node: declare ``{ns}/alive/{process}``, run the node in a worker thread,
    publish ``{ns}/diagnostics/{process}`` every :data:`DIAGNOSTICS_PERIOD_S` of wall time
@@ -32,6 +34,7 @@ import time
 
 from layers.transport import zenoh_bus
 from layers.transport.bus import Bus, publish_diagnostics
+from layers.transport.fault_injector import FaultInjector
 from layers.transport.node import Node
 
 log = logging.getLogger(__name__)
@@ -198,6 +201,7 @@ def run_process(node: Node, args, process: str | None = None, stop: threading.Ev
     with Signals(stop, restore_signals):
         bus = zenoh_bus.open_bus(args, process, ordered=getattr(node, "ordered_delivery", True))
         try:
+            FaultInjector(bus).attach()   # before the node publishes: the active faults are latched
             log.info("process '%s' running (namespace '%s')", process, bus.namespace)
             finished = serve(node, bus, stop, process)
         except NodeFailed as e:

@@ -28,6 +28,7 @@ from collections import deque
 from typing import Callable, Protocol, TypeVar
 
 from layers.transport import codec, keyexpr, registry
+from layers.transport.link_faults import stamp_of
 from layers.transport.messages import Diagnostics, Message
 
 log = logging.getLogger(__name__)
@@ -387,6 +388,23 @@ class SessionBase:
         self._handles.append(handle)
         return handle
 
+    faults = None
+    """A :class:`~layers.transport.fault_injector.FaultInjector` once one is attached: every
+    publication then goes through it (fault injection); None: straight to the wire."""
+
+    def _send(self, key: str, data: bytes, stamp_ns: int | None) -> None:
+        """Put ``data`` (already counted as published) on the wire, through the faults if any."""
+        if self.faults is None:
+            self._wire(key, data)
+        else:
+            if stamp_ns is None:
+                stamp_ns = stamp_of(data)
+            self.faults.send(key, stamp_ns, data, self._wire)
+
+    def _wire(self, key: str, data: bytes) -> None:
+        """Put ``data`` on ``key`` as it is (the subclass's network)."""
+        raise NotImplementedError
+
 
 class MemoryBus(SessionBase):
     """A :class:`Bus` in one thread, deterministic, in simulated time.
@@ -416,16 +434,19 @@ class MemoryBus(SessionBase):
 
 
     def publish(self, key: str, msg: Message) -> None:
-        stream = check_publish(key, msg)
+        check_publish(key, msg)
         data = codec.encode(msg)
         self.diagnostics.count_published(key)
-        self.broker.put(self._full(key), data, stream.qos.latched)
+        self._send(key, data, msg.stamp_ns)
 
     def publish_raw(self, key: str, data: bytes) -> None:
-        """Publish bytes as they are (fault injection); latched like the key's stream."""
-        latched = check_publish(key, None).qos.latched
+        """Publish bytes as they are (replay, tools); latched like the key's stream."""
+        check_publish(key, None)
         self.diagnostics.count_published(key)
-        self.broker.put(self._full(key), bytes(data), latched)
+        self._send(key, bytes(data), None)
+
+    def _wire(self, key: str, data: bytes) -> None:
+        self.broker.put(self._full(key), data, check_publish(key, None).qos.latched)
 
     def subscribe(self, key: str, kind: type[M], callback: Callable[[M], None]) -> Handle:
         check_kind(key, kind)

@@ -6,10 +6,12 @@ Keys here are relative to the namespace (DESIGN.md, "Key expressions"): the bus 
 - measurements (localization, speech, activity, force-torque) are best effort and *drop* under
   congestion: a fresher one follows 50 ms later;
 - commands and events (skill goals and statuses, decisions, the decide query, executed actions,
-  ground truth, faults) are reliable and *block* under congestion: losing one changes behaviour;
+  ground truth) are reliable and *block* under congestion: losing one changes behaviour;
 - state (clock, features, belief, sequencer status) is reliable, blocks, and is *latched*: a
   late joiner receives the last sample (the simulator waits on the belief at ``--rate max``, so
   the clock and belief must not be lost);
+- faults (``faults/inject/{id}``, ``faults/effect/{process}`` ...) are events, reliable, and
+  latched: a process that starts while a fault is active learns of it before it publishes;
 - diagnostics are best effort, dropped first, at background priority;
 - the Foxglove view of the run (``viz/...``) is reliable at a low priority; its static map is
   latched.
@@ -58,6 +60,7 @@ COMMAND = Qos(reliable=True, block=True, priority="interactive_high")
 STATE = Qos(reliable=True, block=True, priority="data_high", latched=True)
 EVENT = Qos(reliable=True, block=True, priority="data")
 BACKGROUND = Qos(reliable=False, block=False, priority="background")
+FAULT = Qos(reliable=True, block=True, priority="data", latched=True)
 VIZ = Qos(reliable=True, block=True, priority="data_low")
 VIZ_STATE = Qos(reliable=True, block=True, priority="data_low", latched=True)
 
@@ -94,7 +97,7 @@ STREAMS: tuple[Stream, ...] = (
     Stream("sim/truth/gesture", TruthGesture, EVENT),
     Stream("sim/truth/robot_pose", TruthRobotPose, EVENT),
     Stream("sim/truth/cup", TruthCup, EVENT),
-    Stream("faults/**", FaultEvent, EVENT),
+    Stream("faults/**", FaultEvent, FAULT),
     Stream("viz/map", SceneUpdate, VIZ_STATE),
     Stream("viz/scene", SceneUpdate, VIZ),
     Stream("viz/tf", FrameTransform, VIZ),

@@ -278,19 +278,23 @@ class ZenohBus(SessionBase):
             query.reply(full, data, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=_attachment())
 
     def publish(self, key: str, msg: Message) -> None:
-        stream = check_publish(key, msg)
-        self._put(key, stream, codec.encode(msg))
+        check_publish(key, msg)
+        data = codec.encode(msg)
+        self.diagnostics.count_published(key)
+        self._send(key, data, msg.stamp_ns)
 
     def publish_raw(self, key: str, data: bytes) -> None:
-        """Publish bytes as they are (fault injection), with the key's QoS."""
-        self._put(key, check_publish(key, None), bytes(data))
+        """Publish bytes as they are (replay, tools), with the key's QoS."""
+        check_publish(key, None)
+        self.diagnostics.count_published(key)
+        self._send(key, bytes(data), None)
 
-    def _put(self, key: str, stream: registry.Stream, data: bytes) -> None:
+    def _wire(self, key: str, data: bytes) -> None:
+        stream = check_publish(key, None)
         publisher = self._publisher(key, stream)
         if stream.qos.latched:
             self._latest[key] = data
         publisher.put(data, attachment=_attachment())
-        self.diagnostics.count_published(key)
 
     def subscribe(self, key: str, kind: type[M], callback: Callable[[M], None]) -> Handle:
         check_kind(key, kind)

@@ -1,0 +1,124 @@
+"""Fault injection in a process's bus: the faults injected on ``faults/inject/*`` applied to what it publishes.
+
+Every process started by ``layers run`` attaches a :class:`FaultInjector` to its bus
+(:mod:`layers.runtime.process`), which subscribes to ``faults/inject/*``. An injection event
+(:class:`~layers.transport.messages.FaultEvent`, published by ``layers inject`` or by
+``layers launch --faults PLAN``) describes a :class:`~layers.transport.link_faults.LinkFault`
+with ``active=True``; the same fault id with ``active=False`` lifts it. The ``faults/...`` keys
+are latched, so a process that starts (or restarts) while a fault is active receives it before
+it publishes anything. Process faults (``kill``, ``pause``) are not the bus's: they are ignored
+here and carried out by launch.
+
+From then on the bus hands every payload it publishes to :meth:`FaultInjector.send`, which
+applies :class:`~layers.transport.link_faults.LinkFaults` and puts what comes out on the wire.
+The node cannot tell: it publishes as before and its diagnostics count what it published.
+
+What the faults did is published on ``faults/effect/{process}``, so that a recording has it
+next to its effects: when a fault first touches a payload of this process (``active=True``,
+``params``: ``id``, ``process``, ``first_ns``) and when it is lifted (``active=False``, with
+``affected``, the number of payloads it touched, and ``keys``, ``key=count`` pairs). An
+injection event that does not describe a valid fault is counted in diagnostics as rejected
+(reason ``invalid fault``) and ignored.
+"""
+
+from __future__ import annotations
+
+import logging
+import threading
+from typing import Callable
+
+from layers.transport.link_faults import LINK_KINDS, Effect, FaultSpecError, LinkFault, LinkFaults
+from layers.transport.messages import FaultEvent
+
+log = logging.getLogger(__name__)
+
+INJECT = "faults/inject"
+"""Relative prefix of injection events: ``faults/inject/{fault id}``."""
+EFFECT = "faults/effect"
+"""Relative prefix of effect reports: ``faults/effect/{process}``."""
+
+
+def inject_key(fault_id: str) -> str:
+    """The key of fault ``fault_id``'s injection events (one chunk: no '/' or '*' in the id)."""
+    if not fault_id or any(c in fault_id for c in "/*#?$ "):
+        raise FaultSpecError(f"fault id '{fault_id}' must be one key chunk (no '/', '*', spaces)")
+    return f"{INJECT}/{fault_id}"
+
+
+class FaultInjector:
+    """Applies injected faults to what ``bus`` publishes; :meth:`attach` wires it in."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+        self.faults = LinkFaults(bus.process)
+        self._lock = threading.RLock()
+        self._events: dict[str, FaultEvent] = {}
+        self._handle = None
+
+    def attach(self) -> "FaultInjector":
+        """Subscribe to the injection events and route the bus's publications through :meth:`send`."""
+        self.bus.faults = self
+        self._handle = self.bus.subscribe(f"{INJECT}/*", FaultEvent, self._on_event)
+        return self
+
+    def close(self) -> None:
+        """Stop injecting (held payloads are sent); the bus publishes directly again."""
+        if self._handle is not None:
+            self._handle.close()
+            self._handle = None
+        with self._lock:
+            held = self.faults.release_all()
+        for key, data in held:
+            self.bus._wire(key, data)
+        if getattr(self.bus, "faults", None) is self:
+            self.bus.faults = None
+
+    # -- events ----------------------------------------------------------------------------------
+    def _on_event(self, e: FaultEvent) -> None:
+        if e.kind not in LINK_KINDS:
+            return  # a process fault: launch's
+        try:
+            fault = LinkFault.from_event(e)
+        except (FaultSpecError, ValueError) as err:
+            self.bus.diagnostics.count_rejected(f"{INJECT}/*", "invalid fault", str(err))
+            log.warning("ignored an injection event: %s", err)
+            return
+        with self._lock:
+            if e.active:
+                self.faults.add(fault)
+                log.info("fault %s active: %s on %s", fault.fault_id, fault.kind, fault.target)
+                return
+            effect, held = self.faults.remove(fault.fault_id)
+        for key, data in held:
+            self.bus._wire(key, data)
+        if effect is not None:
+            log.info("fault %s lifted: %d payloads affected", fault.fault_id, effect.affected)
+            self._report(fault, e.stamp_ns, effect, active=False)
+
+    def _report(self, fault: LinkFault, stamp_ns: int, effect: Effect, active: bool) -> None:
+        params = {"id": fault.fault_id, "process": self.bus.process, "affected": effect.affected}
+        if effect.first_ns is not None:
+            params["first_ns"] = effect.first_ns
+        if not active:
+            params["keys"] = ",".join(f"{k}={n}" for k, n in sorted(effect.keys.items()))
+            if effect.last_ns is not None:
+                params["last_ns"] = effect.last_ns
+        self.bus.publish(f"{EFFECT}/{self.bus.process}",
+                         FaultEvent(stamp_ns=max(0, stamp_ns), kind=fault.kind, target=fault.target,
+                                    params=params, active=active))
+
+    # -- the publish path ------------------------------------------------------------------------
+    def send(self, key: str, stamp_ns: int | None, data: bytes, wire: Callable[[str, bytes], None]) -> None:
+        """Apply the active faults to ``data`` published on ``key`` and put the result with ``wire``."""
+        with self._lock:
+            if not self.faults:
+                items, started = [(key, data)], []
+            else:
+                items = self.faults.outgoing(key, stamp_ns, data)
+                started = self.faults.take_started()
+            faults = self.faults.faults
+            for k, d in items:
+                wire(k, d)
+        for fault_id in started:
+            f = faults[fault_id]
+            self._report(f, stamp_ns or 0, self.faults.effect(fault_id) or Effect(), active=True)
