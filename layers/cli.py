@@ -302,8 +302,11 @@ def build_parser() -> argparse.ArgumentParser:
     from layers.experiment.commands import add_commands as add_experiment_commands  # report, experiment
     from layers.runtime.commands import add_commands  # run, router, launch, demo, record, replay, info
 
+    from layers.faults.commands import add_commands as add_fault_commands  # inject
+
     add_commands(sub)
     add_experiment_commands(sub)
+    add_fault_commands(sub)
     return parser
 
 

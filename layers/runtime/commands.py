@@ -29,6 +29,7 @@ EPILOG_LAUNCH = """examples:
   layers launch waiter --controller fpomdp --minutes 3 --rate max --record run.mcap
   layers launch waiter --nodes filter,reasoner,sequencer,sim --restart --json
   layers launch waiter --speech-backend sphinx --minutes 1 --rate max --record run.mcap
+  layers launch waiter --minutes 2 --rate 10 --faults plan.toml --record run.mcap
 """
 EPILOG_DEMO = """example:
   layers demo --minutes 3 --rate max     (records to recordings/demo-YYYYmmdd-HHMMSS.mcap)
@@ -144,10 +145,15 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
 
     values = vocabulary.values(args)
     nodes = tuple(n.strip() for n in args.nodes.split(",") if n.strip()) if args.nodes else None
+    plan = None
+    if getattr(args, "faults", None):
+        from layers.faults import plan as fault_plan
+
+        plan = fault_plan.load(args.faults, None if args.minutes is None else int(args.minutes * 60e9))
     options = launch.LaunchOptions(
         nodes=nodes, values=values, run=vocabulary.describe(values), record=record, restart=args.restart,
         minutes=args.minutes, namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
-        timeout_s=args.timeout, verbose=args.verbose, progress=None if args.json else _progress,
+        timeout_s=args.timeout, verbose=args.verbose, progress=None if args.json else _progress, plan=plan,
     )
     try:
         runner = launch.Launch(options)
@@ -194,6 +200,8 @@ def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
     else:
         add_run_flags(p, ("controller", "seed", "rate", "minutes", "world", "speech_backend"), rate=None, minutes=3.0)
     p.add_argument("--restart", action="store_true", help="restart a process that dies")
+    p.add_argument("--faults", metavar="PLAN.toml",
+                   help="carry out a fault plan: link faults on keys and process faults (layers/faults/plan.py)")
     p.add_argument("--nodes", metavar="A,B,...",
                    help="processes to start, in order (default: every available one, the simulator last)")
     p.add_argument("--namespace", default=registry.DEFAULT_NAMESPACE, help="key prefix (default: %(default)s)")

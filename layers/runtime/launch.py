@@ -132,6 +132,8 @@ class LaunchOptions:
     timeout_s: float | None = None
     verbose: bool = False
     progress: Callable[[str], None] | None = None
+    plan: object | None = None
+    """A :class:`layers.faults.plan.Plan` to carry out (``--faults PLAN``), or None."""
 
 
 class _Observer:
@@ -204,6 +206,7 @@ class Launch:
         self.reason = ""
         self.events: list[str] = []
         self.wall_s = 0.0
+        self.faults = None  # a layers.faults.runner.FaultRunner with a plan
 
     def _select_nodes(self) -> tuple[str, ...]:
         if self.options.nodes:
@@ -279,6 +282,8 @@ class Launch:
         next_report = time.monotonic() + 1.0
         goal_ns = None if self.options.minutes is None else int(self.options.minutes * 60e9)
         while not self.stop.wait(0.1):
+            if self.faults is not None:
+                self.faults.poll(self.observer.sim_ns)
             for name, child in list(self.children.items()):
                 code = child.poll()
                 if code is None or child.popen is None:
@@ -318,6 +323,9 @@ class Launch:
         self.reason = self.reason or "interrupted"
 
     def _stop_all(self) -> None:
+        if self.faults is not None:   # lifted: every process reports what the faults did
+            self.faults.finish(self.observer.sim_ns)
+            time.sleep(0.5)
         others = [c for n, c in self.children.items() if n not in ("recorder", "router")]
         stop_children(others)
         stop_children([c for n, c in self.children.items() if n == "recorder"])
@@ -337,6 +345,12 @@ class Launch:
                 self._start(name, wait=False)
             for name in first:
                 self._wait_up(name)
+            if self.options.plan is not None:
+                from layers.faults.runner import FaultRunner
+
+                self.faults = FaultRunner(self.options.plan, bus, self.children, set(first) | {self.primary},
+                                          self.primary, self._report)
+                self.faults.arm()
             self._start(self.primary)
             self._report(f"  all {len(self.children)} processes up after {time.monotonic() - t0:.1f} s; "
                          f"logs in {self.log_dir}")
@@ -382,6 +396,7 @@ class Launch:
             "real_time_factor": round(span_s / self.wall_s, 3) if self.wall_s > 0 else None,
             "decisions": o.decisions, "programs": programs, "programs_total": sum(o.programs.values()),
             "processes": per_process, "events": self.events,
+            "faults": self.faults.log if self.faults is not None else [],
             "recording": str(self.options.record) if self.options.record else None,
             "log_dir": str(self.log_dir), "endpoint": self.endpoint,
         }

@@ -114,8 +114,8 @@ class RecorderNode(Node):
     def _drop(self, reason: str, key: str, detail: str) -> None:
         with self._lock:
             self.drops[reason] = self.drops.get(reason, 0) + 1
-        if self._bus is not None:
-            self._bus.diagnostics.count_rejected(key, reason, f"{reason}: {detail}")
+        if self._bus is not None:   # the diagnostics label adds the key, which a recording's reason may start with
+            self._bus.diagnostics.count_rejected(key, reason.removeprefix(f"{key}: "), f"{reason}: {detail}")
 
     # -- control (queryable) --------------------------------------------------------------------
 

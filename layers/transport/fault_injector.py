@@ -15,7 +15,7 @@ The node cannot tell: it publishes as before and its diagnostics count what it p
 
 What the faults did is published on ``faults/effect/{process}``, so that a recording has it
 next to its effects: when a fault first touches a payload of this process (``active=True``,
-``params``: ``id``, ``process``, ``first_ns``) and when it is lifted (``active=False``, with
+``params``: ``id``, ``process``, ``first_ns``) and, if it touched any, when it is lifted (``active=False``, with
 ``affected``, the number of payloads it touched, and ``keys``, ``key=count`` pairs). An
 injection event that does not describe a valid fault is counted in diagnostics as rejected
 (reason ``invalid fault``) and ignored.
@@ -91,7 +91,7 @@ class FaultInjector:
             effect, held = self.faults.remove(fault.fault_id)
         for key, data in held:
             self.bus._wire(key, data)
-        if effect is not None:
+        if effect is not None and effect.affected:
             log.info("fault %s lifted: %d payloads affected", fault.fault_id, effect.affected)
             self._report(fault, e.stamp_ns, effect, active=False)
 

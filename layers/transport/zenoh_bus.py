@@ -377,7 +377,7 @@ class ZenohBus(SessionBase):
                 congestion_control=zenoh.CongestionControl.BLOCK,
             )
             for reply in replies:
-                if reply.ok is not None:
+                if reply.ok is not None and keyexpr.includes(full, str(reply.ok.key_expr)):
                     values.setdefault(self._rel(str(reply.ok.key_expr)), reply.ok.payload.to_bytes())
         return sorted(values.items())
 

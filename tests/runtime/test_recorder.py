@@ -123,7 +123,7 @@ def test_record_and_info_over_a_real_router(spawn, router, client, tmp_path):
     assert result.returncode == 0, result.stderr
     d = json.loads(result.stdout)
     assert {c["topic"]: (c["schema"], c["messages"]) for c in d["channels"]} == {
-        "robot/clock": ("Clock", 30), "robot/control/skill/drive/status": ("SkillStatus", 30)}
+        "robot/clock": ("layers.Clock", 30), "robot/control/skill/drive/status": ("layers.SkillStatus", 30)}
     assert d["duration_s"] == pytest.approx(2.9)
     assert d["channels"][0]["rate_hz"] == pytest.approx(30 / 2.9)
     assert d["run"] == {"scenario": "waiter"}

@@ -1,0 +1,1 @@
+"""Fault plans and their runner (launch --faults), and the layers inject command."""
