@@ -25,13 +25,15 @@ The recognisers are not run here: ``sim/truth/utterance`` and ``sim/truth/gestur
 
 :meth:`SimNode.run` paces the ticks: ``--rate R`` keeps simulated time at R x the wall clock
 (the only wall-clock use besides transport timeouts); ``--rate max`` runs as fast as it can but
-never outruns its consumers: after each tick it waits for the ``filter/belief`` and the
+never outruns its consumers: after each tick it waits for the ``filter/belief`` (or the filter's
+``filter/features``, which comes just before it: a lost belief does not stall the run) and the
 ``sequencer/status`` stamped with that tick's clock (the sequencer ends every tick with one,
 after the tick's skill goals), each unless its process is not alive, at most
 ``belief_timeout_s`` wall seconds in all (a timeout is counted in :attr:`SimNode.belief_timeouts`
 and in the bus diagnostics as ``filter/belief: belief wait timeout`` or ``sequencer/status:
 ...``). So a goal decided at tick T is taken at T + 1 whatever the wall-clock speed, and a run
-at ``--rate max`` does what the same run at ``--rate 1`` does. ``--minutes M`` ends the run: :meth:`step`
+at ``--rate max`` does what the same run at ``--rate 1`` does. A simulator started in a running system (a restart) resumes at its consumers' latest tick
+(:meth:`SimNode._resume`). ``--minutes M`` ends the run: :meth:`step`
 returns False once M simulated minutes have passed, and :meth:`run` returns.
 """
 
@@ -53,7 +55,7 @@ from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as
 from layers.kb import Scenario, find, load
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus, Handle
-from layers.transport.messages import (Belief, Clock, ForceTorque, Localization, SequencerStatus, SkillGoal,
+from layers.transport.messages import (Belief, Clock, Features, ForceTorque, Localization, SequencerStatus, SkillGoal,
                                        SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
 from layers.transport.node import Driver
 from sim.layout import Layout
@@ -126,13 +128,28 @@ class SimNode(Driver):
         self.clock_ns = self.world.now_ns
         self._handles = [bus.subscribe("control/skill/*/goal", SkillGoal, self._goals.append),
                          bus.subscribe("filter/belief", Belief, lambda m: self._on_done("filter", m.stamp_ns)),
+                         bus.subscribe("filter/features", Features, lambda m: self._on_done("filter", m.stamp_ns)),
                          bus.subscribe("sequencer/status", SequencerStatus,
                                        lambda m: self._on_done("sequencer", m.stamp_ns)),
                          bus.watch_alive(self._on_alive)]
         for process in bus.alive():   # the watch reports the present tokens later, maybe after the first tick
             self._on_alive(process, True)
+        self._resume()
         log.info("sim: seed %d, rate %s, %s", self.seed, "max" if self.rate is None else f"{self.rate:g}x",
                  "no end" if self.end_ns is None else f"{self.end_ns * 1e-9:g} s")
+
+    def _resume(self) -> None:
+        """A simulator that (re)starts in a running system goes on from the latest tick its
+        consumers answered (the latched belief, features and sequencer status, received when
+        subscribing), so that simulated time never goes back; its world starts afresh."""
+        last = max(self._done_ns.values())
+        if last > self.world.now_ns:
+            hz = self.config.tick_hz
+            self.world.state.tick = -(-last * hz // 1_000_000_000)   # the first tick at or after it
+            self.clock_ns = self.world.now_ns
+            log.warning("sim: resuming at %.2f s of simulated time (the system's latest tick)", self.clock_ns * 1e-9)
+            if self.end_ns is not None and self.clock_ns >= self.end_ns:
+                log.warning("sim: the run's %.1f s are over already", self.end_ns * 1e-9)
 
     def close(self) -> None:
         if self.world is None:

@@ -22,6 +22,9 @@ time). The executive never starts a skill on a stale belief:
 - a decided program whose belief goes stale while it runs is halted (its skills cancelled,
   outcome ``aborted``) before it could start another skill, and the safe action runs.
 
+A decided program is halted likewise, and the safe action run, when :meth:`Executive.interrupt`
+says it cannot go on (the node does when the skill server's process goes away, and its goals with it).
+
 The reasoner not answering (transport timeout), answering with an error or with an action the
 scenario does not have: the safe action runs, then the executive asks again. The safe action
 (the kb's, else ``idle``) must not depend on the belief: it is run without one.
@@ -177,6 +180,7 @@ class Executive:
         self._action_of = {(p, _key(args)): a for a, (p, args) in self.actions.items()}
         self._fsm_args: dict[str, Mapping[str, Param]] = {}  # fsm: each state program's arguments
         self._fsm_starts: dict[str, int] = {}  # fsm: node path -> start of the action it runs
+        self._interrupted = ""                 # why the running program must stop at the next tick
 
     # inputs ------------------------------------------------------------------------------------
     def on_belief(self, belief: Snapshot) -> None:
@@ -194,6 +198,11 @@ class Executive:
     def on_skill(self, goal_id: str, status: str, reason: str = "") -> None:
         """A skill server's report; read at the next tick."""
         self._events.append(SkillEvent(goal_id, status, reason))
+
+    def interrupt(self, why: str) -> None:
+        """The decided program cannot go on (its skill server went away with its goals): at the
+        next tick it is halted as on a stale belief, the safe action runs, then the executive asks again."""
+        self._interrupted = why
 
     # state -------------------------------------------------------------------------------------
     @property
@@ -235,8 +244,9 @@ class Executive:
             self._tick_fsm(now_ns, out)
             return out.step()
         r = self._running
+        interrupted, self._interrupted = self._interrupted, ""
         if r is not None and not r.safe:
-            why = self.stale(now_ns)
+            why = self.stale(now_ns) or interrupted
             if why:
                 self._finish(self._running.execution.halt(now_ns, why), out)
                 self._start_safe(now_ns, why, out)

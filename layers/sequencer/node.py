@@ -42,6 +42,9 @@ from layers.transport.node import Node
 log = logging.getLogger(__name__)
 
 DECIDE_TIMEOUT_S = 0.5
+SKILL_SERVER = "sim"
+"""The process that serves the skills: when it goes away, the decided program is halted (the safe
+action runs, then the sequencer asks again once the clock goes on)."""
 WATCHDOG_S = 30.0
 """At ``--rate max`` (a clock with rate 0) the simulator waits for this tick's status, so a slow
 reasoner (a loaded machine) only slows the run: the decide query waits this long, a watchdog for
@@ -100,6 +103,8 @@ class SequencerNode(Node):
         self.executive.on_skill(msg.goal_id, msg.state, msg.reason)
 
     def _on_alive(self, process: str, alive: bool) -> None:
+        if process == SKILL_SERVER and not alive:   # its goals are gone with it: do not wait for them
+            self.executive.interrupt(f"skill server gone: process '{process}' is not alive")
         if process == "filter":
             self._filter_alive = alive
             if not alive and self._pending is not None:   # nothing more will come for it

@@ -151,6 +151,25 @@ def test_a_program_whose_belief_goes_stale_is_halted_before_its_next_skill(progr
     assert ex.action == "idle"
 
 
+def test_an_interrupted_program_is_halted_and_the_executive_asks_again_after_the_safe_action(programs):
+    ex = make(programs)
+    ex.on_belief(belief(0))
+    ex.tick(0)
+    (drive,) = goals(ex.decided(0, Choice("goto_counter", 0)))
+    ex.interrupt("skill server gone")     # the simulator died with the drive's goal
+    ex.on_belief(belief(100 * MS))
+    step = ex.tick(100 * MS)
+    assert [c.goal_id for c in step.commands if isinstance(c, CancelGoal)] == [drive.goal_id]
+    (done,) = step.finished
+    assert (done.action, done.outcome, done.reason) == ("goto_counter", "aborted", "skill server gone")
+    assert ex.action == "idle" and ex.counters.safe_runs == {"skill server gone": 1}
+    ex.on_belief(belief(1100 * MS))
+    assert ex.tick(1100 * MS).ask is not None     # idle waits a second, then the executive decides again
+    ex.interrupt("skill server gone")             # nothing decided runs: nothing to halt
+    ex.tick(1200 * MS)
+    assert ex.counters.safe_runs == {"skill server gone": 1}
+
+
 def test_goal_ids_differ_between_executions_of_the_same_action(programs):
     ex = make(programs)
     ex.on_belief(belief(0))

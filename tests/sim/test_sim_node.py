@@ -304,3 +304,19 @@ def test_vocabulary_mismatch_is_named(waiter):
     no_speech = dataclasses.replace(waiter, sources=tuple(s for s in waiter.sources if s.name != "speech"))
     with pytest.raises(KbError, match=r"\[sources\] no observation source 'speech'"):
         check_vocabulary(no_speech)
+
+
+def test_a_restarted_simulator_resumes_at_the_systems_latest_tick(waiter):
+    """The latched belief says the run is at 5 s: a simulator started now goes on from there, so
+    that simulated time never goes back for its consumers."""
+    bus = MemoryBus()
+    bus.peer("filter").publish("filter/belief", Belief(stamp_ns=5 * 10**9 + 20_000_000, states=("s",), probs=(1.0,)))
+    clocks = []
+    bus.subscribe("clock", Clock, clocks.append)
+    sim = SimNode(layout_for(waiter), world_for(waiter).behaviour, seed=0, rate=None)
+    sim.start(bus.peer("sim"))
+    try:
+        sim.step()
+    finally:
+        sim.close()
+    assert [c.stamp_ns for c in clocks] == [5_100_000_000]   # the first tick after 5.02 s is 5.05; clock 5.10
