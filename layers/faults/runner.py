@@ -25,10 +25,10 @@ import logging
 import signal
 import time
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Callable, Mapping
 
 from layers.faults.plan import Fault, Plan, Timeline
+from layers.runtime.launch import next_recording
 from layers.transport.fault_injector import inject_key
 from layers.transport.messages import FaultEvent
 
@@ -113,7 +113,7 @@ class FaultRunner:
         del self.down[name]
         if d.fault.kind == "kill":
             if name == "recorder":
-                _next_recording(child)
+                next_recording(child)
             child.restarts += 1
             child.start()
             what = "restarted"
@@ -142,11 +142,3 @@ class FaultRunner:
         for lf in self.plan.link_faults:
             self.bus.publish(inject_key(lf.fault_id), lf.event(sim_ns or 0, active=False))
 
-
-def _next_recording(child) -> None:
-    """Point a recorder's ``--out`` at ``{stem}-restart{n}{suffix}`` (the killed file is kept)."""
-    argv = child.argv
-    i = argv.index("--out") + 1
-    first = Path(getattr(child, "first_out", argv[i]))
-    child.first_out = str(first)
-    argv[i] = str(first.with_name(f"{first.stem}-restart{child.restarts + 1}{first.suffix}"))

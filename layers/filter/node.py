@@ -20,7 +20,7 @@ reproduces it (``layers replay FILE --check``).
 Payloads that do not decode are rejected by the transport before the callbacks. The node also
 rejects what decodes but makes no sense to the kb (an utterance or activity it does not know,
 a measurement that makes every state impossible, an action it does not know, a clock going
-backwards): each is counted with ``bus.diagnostics.count_rejected(key, reason, message)``,
+backwards, a measurement no newer than the last one of its sensor: a duplicate or one out of order): each is counted with ``bus.diagnostics.count_rejected(key, reason, message)``,
 logged, and the filters keep their last good state. Staleness goes in the features message's
 ``stale`` field; the node also logs each change. The counters reach ``diagnostics/filter`` through the
 process runner (:mod:`layers.runtime.process`), which publishes them every wall second.
@@ -102,6 +102,12 @@ class FilterNode(Node):
     # (layers/filter/schedule.py): the result does not depend on the order in which messages of
     # different processes arrive, so a recording reproduces it (``layers replay FILE --check``).
     def _input(self, key: str, stamp_ns: int, apply) -> None:
+        if key in self.schedule.periodic and stamp_ns <= self.schedule.latest.get(key, -1):
+            # one report per tick and sensor, in order: another one as old is a duplicate (or came
+            # out of order) and would count its evidence twice
+            e = Rejected("duplicate or out of order", f"stamped {stamp_ns}, not after {self.schedule.latest[key]}")
+            self.bus.diagnostics.count_rejected(key, e.reason, str(e))
+            return
         self._run(self.schedule.add(key, stamp_ns, apply))
 
     def _run(self, ticks: list[Tick]) -> None:

@@ -65,6 +65,8 @@ class Child:
     popen: subprocess.Popen | None = None
     restarts: int = 0
     exit_codes: list[int] = field(default_factory=list)
+    first_out: str | None = None
+    """A recorder's first ``--out`` (its restarts write beside it: :func:`next_recording`)."""
 
     def start(self) -> None:
         with open(self.log_path, "ab") as out:
@@ -96,6 +98,16 @@ class Child:
         except OSError:
             return ""
         return "\n".join("    " + line for line in text[-lines:])
+
+
+def next_recording(child: Child) -> None:
+    """Point a restarted recorder's ``--out`` at ``{stem}-restart{n}{suffix}``: the file of the
+    recorder that died is kept as it was, to be recovered (``layers info``, ``read_recording``)."""
+    argv = child.argv
+    i = argv.index("--out") + 1
+    first = Path(child.first_out or argv[i])
+    child.first_out = str(first)
+    argv[i] = str(first.with_name(f"{first.stem}-restart{child.restarts + 1}{first.suffix}"))
 
 
 def stop_children(children: Sequence[Child], timeout_s: float = STOP_TIMEOUT_S) -> None:
@@ -295,6 +307,8 @@ class Launch:
                 child.popen = None
                 event = f"{name} exited with status {code} at {self.observer.sim_s:.1f} s simulated"
                 if self.options.restart and child.restarts < MAX_RESTARTS and name != "router":
+                    if name == "recorder":
+                        next_recording(child)
                     child.restarts += 1
                     self.events.append(event + "; restarted")
                     self._report(f"  {event}; restarting (see {child.log_path})")

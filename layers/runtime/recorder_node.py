@@ -7,8 +7,10 @@ queue, payloads that do not decode, unknown keys) are counted per reason, in :at
 in the process's diagnostics.
 
 Crash safety: the chunk in progress is flushed to the file every ``flush_interval_s`` of wall
-time, so a recorder killed with SIGKILL leaves a file from which
-:func:`layers.transport.recording.read_recording` recovers everything but the last interval.
+time and every ``flush_interval_s`` of simulated time (the recorded clock), whichever comes
+first, so a recorder killed with SIGKILL leaves a file from which
+:func:`layers.transport.recording.read_recording` recovers everything but the last interval
+(and what was still queued), at any rate of the simulator.
 
 Splitting: a new file is started when the current one reaches ``split_size_mb`` megabytes,
 when ``split_duration_s`` seconds of simulated time (the clock; wall time if no clock is
@@ -202,11 +204,15 @@ class RecorderNode(Node):
 
     def _write_loop(self) -> None:
         next_flush = time.monotonic() + self.flush_interval_s
+        flushed_clock = self._clock_ns or 0
+        interval_ns = int(self.flush_interval_s * 1e9)
         while not self._halt.is_set():
-            if not self._drain(5000):
+            if not self._drain(1000):
                 self._halt.wait(0.005)
-            if time.monotonic() >= next_flush:
+            clock = self._clock_ns or 0
+            if time.monotonic() >= next_flush or clock - flushed_clock >= interval_ns:
                 next_flush = time.monotonic() + self.flush_interval_s
+                flushed_clock = clock
                 if self._recorder is not None and self._split_due(self._recorder.flush()):
                     self._close_part()
                 self._split_requested = False

@@ -152,14 +152,19 @@ def _bad(bus: MemoryBus, t: int) -> list[str]:
     bus.publish_raw("control/localization", good.replace(b"[[0.01,0,0],[0,0.01,0]", b"[[0.01,0.5,0],[0.5,0.01,0]"))
     bus.publish_raw("control/speech", b'{"stamp_ns":%d,"utterances":["silence","want"],"probs":[0.5,0.6]}' % ns)
     bus.publish_raw("control/activity", b"\x00garbage")
-    bus.publish("control/speech", Speech(stamp_ns=ns, utterances=("silence", "wnat"), probs=(0.5, 0.5)))
-    bus.publish("control/activity", Activity(stamp_ns=ns, activities=("idle", "dance"), probs=(0.5, 0.5)))
-    bus.publish("control/localization", Localization(stamp_ns=ns, x_m=-50.0, y_m=-50.0, yaw_rad=0.0, covariance=COV))
+    # a second report of the tick, as a duplicating link would deliver it (with other evidence)
+    bus.publish("control/speech", Speech(stamp_ns=ns, utterances=("silence", "want"), probs=(0.1, 0.9)))
+    # semantic errors, each in a report of its own (stamped just after the tick's good one)
+    bus.publish("control/speech", Speech(stamp_ns=ns + 1, utterances=("silence", "wnat"), probs=(0.5, 0.5)))
+    bus.publish("control/activity", Activity(stamp_ns=ns + 1, activities=("idle", "dance"), probs=(0.5, 0.5)))
+    bus.publish("control/localization", Localization(stamp_ns=ns + 1, x_m=-50.0, y_m=-50.0, yaw_rad=0.0,
+                                                     covariance=COV))
     bus.publish("sequencer/executed", Executed(stamp_ns=ns, action="fly", start_ns=0, end_ns=ns, outcome="succeeded"))
     return [
         "control/localization: Localization.$: invalid JSON",
         "control/localization: Localization.covariance: must be positive semi-definite",
         "control/speech: Speech.probs: must sum to 1",
+        "control/speech: duplicate or out of order",
         "control/speech: unknown utterance",
         "control/activity: unknown activity",
         "control/localization: outside every region",
