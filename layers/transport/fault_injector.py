@@ -15,7 +15,8 @@ The node cannot tell: it publishes as before and its diagnostics count what it p
 
 What the faults did is published on ``faults/effect/{process}``, so that a recording has it
 next to its effects: when a fault first touches a payload of this process (``active=True``,
-``params``: ``id``, ``process``, ``first_ns``) and, if it touched any, when it is lifted (``active=False``, with
+``params``: ``id``, ``process``, ``first_ns``) and, if it touched any, once, when its window is
+over (the process publishes something stamped at or after its end) or it is lifted (``active=False``, with
 ``affected``, the number of payloads it touched, and ``keys``, ``key=count`` pairs). An
 injection event that does not describe a valid fault is counted in diagnostics as rejected
 (reason ``invalid fault``) and ignored.
@@ -52,7 +53,7 @@ class FaultInjector:
         self.bus = bus
         self.faults = LinkFaults(bus.process)
         self._lock = threading.RLock()
-        self._events: dict[str, FaultEvent] = {}
+        self._reported: set[str] = set()   # faults whose final effect is published
         self._handle = None
 
     def attach(self) -> "FaultInjector":
@@ -88,14 +89,17 @@ class FaultInjector:
                 self.faults.add(fault)
                 log.info("fault %s active: %s on %s", fault.fault_id, fault.kind, fault.target)
                 return
+            reported = fault.fault_id in self._reported
             effect, held = self.faults.remove(fault.fault_id)
         for key, data in held:
             self.bus._wire(key, data)
-        if effect is not None and effect.affected:
+        if effect is not None and effect.affected and not reported:
             log.info("fault %s lifted: %d payloads affected", fault.fault_id, effect.affected)
             self._report(fault, e.stamp_ns, effect, active=False)
 
     def _report(self, fault: LinkFault, stamp_ns: int, effect: Effect, active: bool) -> None:
+        if not active:
+            self._reported.add(fault.fault_id)
         params = {"id": fault.fault_id, "process": self.bus.process, "affected": effect.affected}
         if effect.first_ns is not None:
             params["first_ns"] = effect.first_ns
@@ -112,13 +116,16 @@ class FaultInjector:
         """Apply the active faults to ``data`` published on ``key`` and put the result with ``wire``."""
         with self._lock:
             if not self.faults:
-                items, started = [(key, data)], []
+                items, started, ended = [(key, data)], [], []
             else:
                 items = self.faults.outgoing(key, stamp_ns, data)
-                started = self.faults.take_started()
+                started, ended = self.faults.take_started()
             faults = self.faults.faults
             for k, d in items:
                 wire(k, d)
         for fault_id in started:
-            f = faults[fault_id]
-            self._report(f, stamp_ns or 0, self.faults.effect(fault_id) or Effect(), active=True)
+            self._report(faults[fault_id], stamp_ns or 0, self.faults.effect(fault_id) or Effect(), active=True)
+        for fault_id in ended:   # its window is over: what it did, next to where it ended
+            effect = self.faults.effect(fault_id)
+            if effect is not None and effect.affected:
+                self._report(faults[fault_id], stamp_ns or 0, effect, active=False)

@@ -5,7 +5,7 @@ A :class:`LinkFault` says what happens to the payloads a process publishes on th
 (``end_ns`` None: until the fault is lifted). Windows and delays are simulated time, read off
 the stamps of the messages themselves, so a run with faults at ``--rate max`` does what it does
 at ``--rate 1`` (DESIGN.md, "Time"); diagnostics, stamped with the wall clock, lie outside every
-window. Kinds (:data:`LINK_KINDS`):
+window (no fault touches ``diagnostics/...``, nor ``faults/...``). Kinds (:data:`LINK_KINDS`):
 
 - ``drop``: each payload is lost with probability ``p``; ``blackout``: every payload is lost;
 - ``delay``: each payload is held for ``delay_ns`` plus a uniform jitter in ``[-jitter_ns,
@@ -22,7 +22,7 @@ window. Kinds (:data:`LINK_KINDS`):
   ``offset_ns`` (never below 0), as a host whose clock is off would.
 
 Several faults may apply to one payload; they apply in the order they were added, each to what
-the previous ones left. ``faults/...`` keys are never faulted. Each fault draws from its own
+the previous ones left. Each fault draws from its own
 generator, seeded by its ``seed`` and the process name, so one plan gives one run.
 
 :class:`LinkFaults` is pure: :meth:`LinkFaults.outgoing` takes a payload and returns the payloads
@@ -44,7 +44,8 @@ from layers.transport.messages import FaultEvent, Param
 LINK_KINDS = ("drop", "blackout", "delay", "duplicate", "reorder", "corrupt", "freeze", "clock_offset")
 """Kinds of fault on published payloads; ``clock_offset`` targets a process, the others keys."""
 PROBABILITY_KINDS = ("drop", "duplicate", "reorder", "corrupt")
-FAULTS_PREFIX = "faults/"
+UNFAULTED = ("faults/", "diagnostics/")
+"""Keys no fault touches: the faults' own events, and diagnostics (wall-clock stamps)."""
 
 
 class FaultSpecError(ValueError):
@@ -154,6 +155,7 @@ class _State:
     effect: Effect = field(default_factory=Effect)
     frozen: dict[str, bytes] = field(default_factory=dict)
     held: dict[str, bytes] = field(default_factory=dict)
+    over: bool = False
 
 
 class LinkFaults:
@@ -166,6 +168,9 @@ class LinkFaults:
         self._seq = 0
         self.started: list[str] = []
         """Ids of faults that touched their first payload since the last :meth:`take_started`."""
+        self.ended: list[str] = []
+        """Ids of faults whose window is over (a payload on a key of theirs stamped at or after
+        its end), since the last :meth:`take_started`."""
 
     def __bool__(self) -> bool:
         return bool(self._states) or bool(self._delayed)
@@ -191,9 +196,11 @@ class LinkFaults:
             return None, []
         return s.effect, list(s.held.items())
 
-    def take_started(self) -> list[str]:
+    def take_started(self) -> tuple[list[str], list[str]]:
+        """The ids of the faults that started and that ended since the last call."""
         out, self.started = self.started, []
-        return out
+        ended, self.ended = self.ended, []
+        return out, ended
 
     def outgoing(self, key: str, stamp_ns: int | None, data: bytes) -> list[tuple[str, bytes]]:
         """The payloads to send now for ``data`` published on ``key`` stamped ``stamp_ns``
@@ -201,13 +208,16 @@ class LinkFaults:
         out: list[tuple[str, bytes]] = []
         if stamp_ns is not None:
             out += self._release(stamp_ns)
-        if key.startswith(FAULTS_PREFIX) or stamp_ns is None:
+        if key.startswith(UNFAULTED) or stamp_ns is None:
             return out + [(key, data)]
         items = [(key, data)]
         for s in list(self._states.values()):
             f = s.fault
             if not f.applies_to(key, self.process):
                 continue
+            if f.end_ns is not None and stamp_ns >= f.end_ns and not s.over:
+                s.over = True
+                self.ended.append(f.fault_id)
             nxt: list[tuple[str, bytes]] = []
             for k, d in items:
                 if f.covers(stamp_ns):
