@@ -131,6 +131,7 @@ def _save(fig, path: Path) -> None:
 
 def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
     from layers.controllers import available
+    from layers.runtime.vocabulary import SPEECH_BACKENDS
 
     p.add_argument("--controllers", default=",".join(available()), metavar="A,B,...",
                    help="controllers to compare (default: %(default)s)")
@@ -144,6 +145,9 @@ def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
                    help="memory: every layer in one process, deterministic; zenoh: the distributed processes "
                         "(layers launch) over a router (default: %(default)s)")
     p.add_argument("--world", default=None, metavar="NAME", help="the kb's world variant (default: the kb's default)")
+    p.add_argument("--speech-backend", choices=SPEECH_BACKENDS, default=None,
+                   help="the speech recogniser of every run: calibrated (the generative model, default) or "
+                        "sphinx (PocketSphinx on synthesised speech: pip install '.[asr]', apt-get install espeak-ng)")
     p.add_argument("--sweep", choices=("world",), default=None,
                    help="world: run every world variant of the kb and plot correct/incorrect against them")
     p.add_argument("--out", metavar="DIR", default=None, help="write tables (markdown, CSV) and plots (PNG) here")
@@ -220,7 +224,8 @@ def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
 def _specs(args, controllers, world):
     from layers.experiment.memory import RunSpec
 
-    return [RunSpec(scenario="waiter", controller=c, seed=seed, minutes=args.minutes, world=world)
+    return [RunSpec(scenario="waiter", controller=c, seed=seed, minutes=args.minutes, world=world,
+                    speech_backend=args.speech_backend)
             for c in controllers for seed in range(args.first_seed, args.first_seed + args.seeds)]
 
 
@@ -297,7 +302,8 @@ def _experiment(args, controllers, world, label) -> tuple[dict, list[dict]]:
         entry["wall_s"] = sum(r["wall_s"] for r in mine)
         entry["real_time_factor"] = (sum(r["summary"]["minutes"] for r in mine) * 60 / entry["wall_s"]
                                      if entry["wall_s"] > 0 else None)
-    result.update({"scenario": "waiter", "world": world, "bus": args.bus, "minutes": args.minutes,
+    result.update({"scenario": "waiter", "world": world, "speech_backend": args.speech_backend or "calibrated",
+                   "bus": args.bus, "minutes": args.minutes,
                    "seeds": list(range(args.first_seed, args.first_seed + args.seeds)), "wall_s": wall,
                    "jobs": args.jobs})
     problems = {f"{r['controller']} seed {r['seed']}": r["rejected"] for r in runs if r["rejected"]}
@@ -358,7 +364,8 @@ def cmd_experiment_waiter(args: argparse.Namespace) -> int:
 def _markdown(result: dict) -> str:
     from layers.experiment import tables
 
-    head = (f"waiter, world {result['world'] or 'default'}, bus {result['bus']}: {len(result['seeds'])} seeds x "
+    head = (f"waiter, world {result['world'] or 'default'}, speech {result.get('speech_backend', 'calibrated')}, "
+            f"bus {result['bus']}: {len(result['seeds'])} seeds x "
             f"{result['minutes']:g} simulated minutes per controller; counts per 30 simulated minutes "
             f"(mean ± 95 % CI); wall {result['wall_s']:.0f} s with {result['jobs']} job(s)")
     parts = [head, "", tables.summary_markdown(result)]

@@ -42,11 +42,12 @@ class RunSpec:
     seed: int = 0
     minutes: float = 3.0
     world: str | None = None
+    speech_backend: str | None = None
 
     def values(self) -> dict[str, object]:
         """The run flags' values, as ``layers launch`` hands them to its processes."""
         return {"scenario": self.scenario, "controller": self.controller, "seed": self.seed, "rate": None,
-                "minutes": self.minutes, "world": self.world}
+                "minutes": self.minutes, "world": self.world, "speech_backend": self.speech_backend}
 
 
 @dataclass
@@ -83,7 +84,8 @@ def run(spec: RunSpec, keys: Iterable[str] = SCORING_KEYS,
         from layers.runtime.recorder_node import RecorderNode
 
         meta = {"scenario": spec.scenario, "controller": spec.controller, "seed": str(spec.seed), "rate": "max",
-                "minutes": str(spec.minutes), "bus": "memory", **({"world": spec.world} if spec.world else {})}
+                "minutes": str(spec.minutes), "bus": "memory", **({"world": spec.world} if spec.world else {}),
+                **({"speech_backend": spec.speech_backend} if spec.speech_backend else {})}
         nodes.insert(0, RecorderNode(Path(record), run=meta))
         nodes.insert(1, build_node("viz", values))   # the recording opens in Foxglove as it is
     bus = MemoryBus(process="experiment")

@@ -57,3 +57,27 @@ def test_the_experiment_command_is_repeatable_per_seed(tmp_path, capsys):
 def test_unknown_controller_is_a_clear_error(capsys):
     assert main(["experiment", "waiter", "--controllers", "fpomdb"]) == 2
     assert "unknown controller 'fpomdb'; did you mean 'fpomdp'" in capsys.readouterr().err
+
+
+def test_the_experiment_runs_the_real_recogniser_when_asked(tmp_path, capsys):
+    """``--speech-backend sphinx``: every run's speech process decodes synthesised audio (its
+    reports are PocketSphinx's, not the calibrated model's), and the result says so."""
+    import shutil
+
+    pytest.importorskip("pocketsphinx", reason="the sphinx backend needs pip install '.[asr]'")
+    if shutil.which("espeak-ng") is None:
+        pytest.skip("the sphinx backend needs espeak-ng (apt-get install espeak-ng)")
+    from layers.transport.recording import read_recording, run_metadata
+
+    reports = {}
+    for backend in ("calibrated", "sphinx"):
+        argv = ["experiment", "waiter", "--controllers", "fpomdp", "--minutes", "0.25", "--seeds", "1",
+                "--speech-backend", backend, "--json", "--no-progress", "--record", str(tmp_path / backend)]
+        assert main(argv) == 0
+        assert json.loads(capsys.readouterr().out)["speech_backend"] == backend
+        record = tmp_path / backend / "fpomdp-seed0.mcap"
+        assert run_metadata(record)["speech_backend"] == backend
+        _, rows = read_recording(record)
+        reports[backend] = [data for _, key, data in rows if key == "control/speech"]
+    assert len(reports["sphinx"]) == len(reports["calibrated"]) > 0
+    assert reports["sphinx"] != reports["calibrated"]
