@@ -117,6 +117,7 @@ class SimNode(Driver):
         self._handles: list[Handle] = []
         self._cond = threading.Condition()
         self._done_ns = {p: -1 for p in CONSUMERS}   # the latest tick each consumer has answered
+        self._clock_seen_ns = -1                         # the latest clock of a previous simulator
         self._alive: set[str] = set()
         self._last: dict[str, object] = {}
 
@@ -126,6 +127,7 @@ class SimNode(Driver):
         self.world = World(self.layout, self.config, self.seed)
         self.server = skill_server(self.world)
         self.clock_ns = self.world.now_ns
+        clock = bus.subscribe("clock", Clock, self._on_clock)   # the latched clock of a simulator before this one
         self._handles = [bus.subscribe("control/skill/*/goal", SkillGoal, self._goals.append),
                          bus.subscribe("filter/belief", Belief, lambda m: self._on_done("filter", m.stamp_ns)),
                          bus.subscribe("filter/features", Features, lambda m: self._on_done("filter", m.stamp_ns)),
@@ -135,17 +137,24 @@ class SimNode(Driver):
         for process in bus.alive():   # the watch reports the present tokens later, maybe after the first tick
             self._on_alive(process, True)
         self._resume()
+        clock.close()
         log.info("sim: seed %d, rate %s, %s", self.seed, "max" if self.rate is None else f"{self.rate:g}x",
                  "no end" if self.end_ns is None else f"{self.end_ns * 1e-9:g} s")
 
+    def _on_clock(self, m: Clock) -> None:
+        with self._cond:
+            self._clock_seen_ns = max(self._clock_seen_ns, m.stamp_ns)
+
     def _resume(self) -> None:
-        """A simulator that (re)starts in a running system goes on from the latest tick its
-        consumers answered (the latched belief, features and sequencer status, received when
-        subscribing), so that simulated time never goes back; its world starts afresh."""
-        last = max(self._done_ns.values())
-        if last > self.world.now_ns:
+        """A simulator that (re)starts in a running system goes on after the latest tick there
+        was: the latest its consumers answered (the latched belief, features and sequencer status,
+        received when subscribing) or its predecessor published (the latched clock), so that
+        simulated time never goes back nor repeats a tick; its world starts afresh."""
+        with self._cond:
+            last = max(max(self._done_ns.values()), self._clock_seen_ns)
+        if last >= self.world.now_ns:
             hz = self.config.tick_hz
-            self.world.state.tick = -(-last * hz // 1_000_000_000)   # the first tick at or after it
+            self.world.state.tick = last * hz // 1_000_000_000 + 1   # the first tick after it
             self.clock_ns = self.world.now_ns
             log.warning("sim: resuming at %.2f s of simulated time (the system's latest tick)", self.clock_ns * 1e-9)
             if self.end_ns is not None and self.clock_ns >= self.end_ns:

@@ -320,3 +320,19 @@ def test_a_restarted_simulator_resumes_at_the_systems_latest_tick(waiter):
     finally:
         sim.close()
     assert [c.stamp_ns for c in clocks] == [5_100_000_000]   # the first tick after 5.02 s is 5.05; clock 5.10
+
+
+def test_a_restarted_simulator_never_repeats_a_tick_its_predecessor_may_have_published(waiter):
+    """The filter answered the tick of 5.00 s; the killed simulator may already have published
+    5.05 s, so the new one goes on after it: no clock is ever published twice."""
+    bus = MemoryBus()
+    bus.peer("filter").publish("filter/belief", Belief(stamp_ns=5 * 10**9, states=("s",), probs=(1.0,)))
+    clocks = []
+    bus.subscribe("clock", Clock, clocks.append)
+    sim = SimNode(layout_for(waiter), world_for(waiter).behaviour, seed=0, rate=None)
+    sim.start(bus.peer("sim"))
+    try:
+        sim.step()
+    finally:
+        sim.close()
+    assert [c.stamp_ns for c in clocks] == [5_100_000_000]
