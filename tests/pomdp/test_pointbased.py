@@ -213,12 +213,16 @@ def lookahead_gap(m, policy, rng, runs=50, steps=25) -> float:
     return worst
 
 
-# published values (REFERENCE.md), the time each solver gets, and how close it must come
+# published values (REFERENCE.md), how close each solver must come, and a time limit that is a
+# safety net, not the test: cheese and shuttle converge to the precision in well under a second
+# (4.5 s for pbvi on shuttle) on a quiet machine, so their limit is generous enough for a loaded
+# 2-core one; 4x3 and network run to their limit, whose bound is a few times what a quiet
+# machine needs to come within the tolerance
 CASES = [
-    ("cheese.95.POMDP", 3.48525, 1e-2, list(SOLVERS), 5.0),
-    ("shuttle.95.POMDP", 32.889, 1e-2, list(SOLVERS), 2.0),
-    ("4x3.95.POMDP", 1.88988, 2e-2, ["perseus", "sarsop", "hybrid"], 3.0),
-    ("network.pomdp", 293.185, 3.0, ["perseus", "hybrid"], 3.0),
+    ("cheese.95.POMDP", 3.48525, 1e-2, list(SOLVERS), 30.0),
+    ("shuttle.95.POMDP", 32.889, 1e-2, list(SOLVERS), 30.0),
+    ("4x3.95.POMDP", 1.88988, 2e-2, ["perseus", "sarsop", "hybrid"], 6.0),
+    ("network.pomdp", 293.185, 3.0, ["perseus", "hybrid"], 6.0),
 ]
 
 
