@@ -62,6 +62,7 @@ def report_entry(summary: dict) -> dict:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from layers.experiment import plots, tables, trace as trace_mod
+    from layers.experiment.belief import score_beliefs
     from layers.experiment.score import score
     from layers.transport.recording import RecordingError, read_recording, run_metadata
 
@@ -70,24 +71,28 @@ def cmd_report(args: argparse.Namespace) -> int:
         run = run_metadata(args.file)
     except RecordingError as e:
         raise CommandError(str(e)) from None
-    trace = trace_mod.from_rows(rows, run=run)
+    trace = trace_mod.from_rows(rows, keys=trace_mod.BELIEF_KEYS, run=run)
     if not trace.intents:
         raise CommandError(f"{args.file}: no sim/truth/intent messages: a recording of a simulated run is needed "
                            "(the score is computed from the simulator's ground truth)")
     s = score(trace)
+    scenario = args.scenario or run.get("scenario") or "waiter"
+    belief = score_beliefs(trace, _feature_filters(scenario)) if trace.beliefs else None
     entry = report_entry(s.summary())
+    if belief is not None:
+        entry["belief"] = belief.summary()
     out = Path(args.out) if args.out else Path(args.file).with_suffix("").with_name(Path(args.file).stem + "-report")
     out.mkdir(parents=True, exist_ok=True)
     name = run.get("controller", "run")
     md = "\n\n".join([f"# {args.file}", ", ".join(f"{k} {v}" for k, v in run.items()),
                       tables.summary_markdown({"controllers": {name: entry}}),
                       tables.req_perf_markdown(s.table, f"{tables.LABELS.get(name, name)}: requested x performed"),
-                      _people_markdown(s)])
+                      _people_markdown(s)] + ([_belief_markdown(belief)] if belief is not None else []))
     (out / "score.md").write_text(md + "\n")
     (out / "summary.csv").write_text(tables.summary_csv({"controllers": {name: entry}}))
     (out / "table.csv").write_text(tables.req_perf_csv({name: s.table}))
-    _save(plots.timeline(trace, s), out / "timeline.png")
-    cells, nodes = _map(args.scenario or run.get("scenario") or "waiter")
+    _save(plots.timeline(trace, s, belief=belief), out / "timeline.png")
+    cells, nodes = _map(scenario)
     _save(plots.path_map(trace, cells, nodes, (8.0, 6.0)), out / "map.png")
     if args.json:
         print(json.dumps(entry))
@@ -95,6 +100,17 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(md)
         print(f"\nwritten: {out}/score.md, summary.csv, table.csv, timeline.png, map.png")
     return 0
+
+
+def _belief_markdown(b) -> str:
+    """The belief's score (layers.experiment.belief) as a short table."""
+    def pct(x):
+        return "-" if x is None else f"{x:.1%}"
+    rows = [("ticks scored", str(b.ticks)), ("log loss of the true state (nats)", f"{b.log_loss:.3f}"),
+            ("top state is the true one", pct(b.top1)), ("top state consistent with the true intent", pct(b.consistent)),
+            ("wants one table, belief says the other", pct(b.other_table)),
+            ("nobody there, belief says so", pct(b.absent_detected))]
+    return "\n".join(["| the belief against the truth | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows])
 
 
 def _people_markdown(s) -> str:

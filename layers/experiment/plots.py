@@ -5,7 +5,8 @@ The caller saves them (``fig.savefig(path)``); nothing here touches a file or a 
 - :func:`summary_bars`: correct, incorrect and reassurance per controller, with 95 % intervals;
 - :func:`sweep`: correct and incorrect per controller against the world (quiet ... loud);
 - :func:`timeline`: one run's feature distributions over time, with the true intent, the
-  executed actions and the evidence (words heard, gestures seen) drawn over them;
+  executed actions and the evidence (words heard, gestures seen) drawn over them, and the
+  probability the belief gives the true state;
 - :func:`path_map`: the room's regions and navigation nodes, the robot's true and estimated
   paths, where people stood and where cups were put.
 """
@@ -22,6 +23,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.figure import Figure  # noqa: E402
 
+from layers.experiment.belief import BeliefScore  # noqa: E402
 from layers.experiment.score import Score  # noqa: E402
 from layers.experiment.tables import LABELS  # noqa: E402
 from layers.experiment.trace import Trace  # noqa: E402
@@ -77,14 +79,25 @@ def _spans(trace: Trace):
     return [(x.start_ns / 1e9, x.end_ns / 1e9, x.action) for x in trace.executed]
 
 
-def timeline(trace: Trace, score: Score | None = None, features: Sequence[str] | None = None) -> Figure:
-    """Feature distributions (stacked) over time with the truth, the actions and the evidence."""
+def timeline(trace: Trace, score: Score | None = None, features: Sequence[str] | None = None,
+             belief: BeliefScore | None = None) -> Figure:
+    """Feature distributions (stacked) over time with the truth, the actions and the evidence;
+    with ``belief``, also the probability the fused belief gives the true state, tick by tick."""
     feats = list(features or (trace.features[0].features if trace.features else []))
     n = len(feats)
-    fig, axes = plt.subplots(n + 1, 1, figsize=(14, 2.0 * (n + 1)), sharex=True,
-                             gridspec_kw={"height_ratios": [1.2] + [1] * n})
+    extra = 1 if belief is not None and belief.t_s else 0
+    fig, axes = plt.subplots(n + 1 + extra, 1, figsize=(14, 2.0 * (n + 1 + extra)), sharex=True,
+                             gridspec_kw={"height_ratios": [1.2] + [1] * (n + extra)})
     axes = np.atleast_1d(axes)
     top = axes[0]
+    if extra:
+        ax = axes[1]
+        ax.plot(belief.t_s, belief.p_true, color="black", lw=0.8)
+        ax.set_ylim(0, 1.02)
+        ax.set_ylabel("P(true\nstate)", rotation=0, ha="right")
+        ax.set_title(f"consistent {belief.consistent:.0%} of ticks, log loss {belief.log_loss:.2f} nats",
+                     fontsize=7, loc="left")
+        axes = np.concatenate([axes[:1], axes[2:]])
     # the true intent as coloured bands, the actions as spans below it, the evidence as ticks
     end_s = trace.end_ns / 1e9
     marks = [(m.stamp_ns / 1e9, m.intent) for m in trace.intents] + [(end_s, "")]

@@ -12,10 +12,16 @@ from layers.experiment.score import score
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """One minute of fpomdp on MemoryBus, recorded."""
+    """One minute of fpomdp on MemoryBus, recorded; its decisions' and its belief's scores."""
+    from layers import kb
+    from layers.experiment.belief import score_beliefs
+    from layers.experiment.trace import BELIEF_KEYS
+    from layers.filter import features
+
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
-    result = run(RunSpec(controller="fpomdp", seed=1, minutes=1.0), record=path)
-    return path, score(result.trace).summary()
+    result = run(RunSpec(controller="fpomdp", seed=1, minutes=1.0), keys=BELIEF_KEYS, record=path)
+    belief = score_beliefs(result.trace, features.build(kb.load(kb.find("waiter"))))
+    return path, {**score(result.trace).summary(), "belief": belief.summary()}
 
 
 def test_report_scores_a_recording_as_the_run_scored_itself(recorded, tmp_path, capsys):
@@ -25,6 +31,7 @@ def test_report_scores_a_recording_as_the_run_scored_itself(recorded, tmp_path, 
     for k in ("correct", "incorrect", "reassurance", "served", "unserved", "table"):
         assert entry[k] == summary[k], k
     assert entry["runs"] == 1 and entry["correct_ci95"] is None
+    assert entry["belief"] == summary["belief"] and entry["belief"]["ticks"] == 1200
     assert {p.name for p in (tmp_path / "rep").iterdir()} >= {"score.md", "summary.csv", "table.csv",
                                                               "timeline.png", "map.png"}
     assert (tmp_path / "rep" / "timeline.png").stat().st_size > 10_000
