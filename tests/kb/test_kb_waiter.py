@@ -14,6 +14,7 @@ import pytest
 
 from tests.kb.kbfixtures import waiter_dir  # noqa: F401 (fixtures)
 from layers.kb import compile_model, load
+from layers.pomdp import cassandra, mdp
 from layers.pomdp.belief import observation_probability, update
 
 INFO = {"ask_want_cup", "ask_where", "verify_a", "verify_b", "monitor_activity"}
@@ -36,7 +37,6 @@ def shipped(waiter_dir):
 
 @pytest.fixture(scope="module")
 def Q(waiter):
-    mdp = pytest.importorskip("layers.pomdp.mdp")
     return mdp.value_iteration(waiter[1], precision=1e-8).Q
 
 
@@ -172,7 +172,6 @@ def test_asks_when_unsure_fetches_when_asked_delivers_where_asked(waiter, shippe
 
 
 def test_cassandra_round_trip(waiter, tmp_path):
-    cassandra = pytest.importorskip("layers.pomdp.cassandra")
     _, m, _ = waiter
     path = tmp_path / "waiter.pomdp"
     cassandra.write(m, path)

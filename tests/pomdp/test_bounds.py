@@ -10,6 +10,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import tiger_model
+from layers.pomdp import cassandra
 from layers.pomdp.bounds import blind_policy, fast_informed_bound, fib_backup
 from layers.pomdp.mdp import qmdp
 from layers.pomdp.model import Pomdp
@@ -157,7 +158,6 @@ def test_bounds_bracket_the_optimum_on_random_models(seed, nS, nA, nO, discount)
 
 
 def test_on_shared_benchmarks(benchmarks):
-    cassandra = pytest.importorskip("layers.pomdp.cassandra", reason="the Cassandra reader is not there yet")
     # best SARSOP lower bounds at the initial belief (REFERENCE.md); all but Hallway converged
     sarsop_lower = {
         "tiger.95.POMDP": 19.3711, "4x3.95.POMDP": 1.88988, "cheese.95.POMDP": 3.48525,

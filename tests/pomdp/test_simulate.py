@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 from hypothesis.extra.numpy import arrays
 
 from tests.conftest import tiger_model
+from layers.pomdp import cassandra
 from layers.pomdp.belief import update
 from layers.pomdp.model import ModelError, Pomdp
 from layers.pomdp.policy import AlphaPolicy
@@ -208,7 +209,6 @@ def test_a_belief_that_lost_the_true_state_is_a_clear_error():
 
 
 def test_hallway2_dense_and_sparse_agree(benchmarks):
-    cassandra = pytest.importorskip("layers.pomdp.cassandra", reason="the Cassandra reader is not written yet")
     path = benchmarks / "Hallway2.pomdp"
     if not path.is_file():
         pytest.skip(f"shared benchmark {path} not found")

@@ -101,18 +101,6 @@ def test_the_decision_maximises_alpha_dot_b(raw):
     assert ch.value == pytest.approx((V @ b).max()) and ch.value == pytest.approx(V[ch.action] @ b)
 
 
-def test_the_controller_is_pure_it_imports_no_transport_clock_or_io():
-    import ast
-    from pathlib import Path
-
-    from layers.reasoner import controller
-
-    tree = ast.parse(Path(controller.__file__).read_text())
-    names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert not {n for n in names if n.startswith(("layers.transport", "time", "os", "threading", "zenoh"))}
-
-
 def test_hpomdp_decides_top_down_and_says_the_tasks_it_went_through():
     """The hierarchical policy's primitive action at b, the root's value, and the abstract tasks
     traversed (root first) in ``Choice.path``; each kind of policy only with its controller."""

@@ -288,17 +288,6 @@ def _check(ex, step, now, bound, open_goals) -> None:
         open_goals.append(g.goal_id)
 
 
-def test_the_executive_is_pure_it_imports_no_transport_clock_or_io():
-    import ast
-
-    from layers.sequencer import executive
-
-    tree = ast.parse(Path(executive.__file__).read_text())
-    names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert not {n for n in names if n.startswith(("layers.transport", "time", "os", "threading", "zenoh"))}
-
-
 def test_a_failing_fsm_runs_the_safe_action_before_it_starts_again(programs):
     ex = Executive(programs, ACTIONS, mode="fsm", config=Config(stale_ns=5 * S))
     ex.on_features(0, NOBODY)

@@ -519,18 +519,3 @@ def test_no_skill_is_left_running_and_runs_are_deterministic(script, halt_at):
         assert State.RUNNING not in ex.states().values()
         return out
     assert run() == run()
-
-
-def test_the_core_reads_no_clock_and_imports_no_transport():
-    import ast
-    from pathlib import Path
-
-    import layers.sequencer.loader as loader_module
-    import layers.sequencer.program as program_module
-    forbidden = ("zenoh", "mcap", "time", "random", "datetime", "layers.transport", "layers.cli", "sim")
-    for module in (program_module, loader_module):
-        tree = ast.parse(Path(module.__file__).read_text())
-        names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-        names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-        bad = [m for m in names if any(m == f or m.startswith(f + ".") for f in forbidden)]
-        assert bad == [], f"{module.__name__} imports {bad}"

@@ -9,6 +9,7 @@ import pytest
 
 from layers import kb
 from layers.sequencer import node as snode
+from layers.transport import zenoh_bus as zb
 from layers.transport.bus import MemoryBus, QueryTimeout
 from layers.runtime import processes
 from layers.transport.messages import (
@@ -242,7 +243,6 @@ def test_flags_build_the_node():
 
 
 def test_over_zenoh_the_sequencer_asks_the_reasoner_from_its_clock_callback(tmp_path):
-    zb = pytest.importorskip("layers.transport.zenoh_bus")
     from layers.reasoner import node as rnode
 
     endpoint = f"tcp/127.0.0.1:{zb.free_port()}"

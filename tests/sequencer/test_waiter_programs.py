@@ -8,6 +8,7 @@ import pytest
 
 from tests.sequencer.scripted import Driver
 
+from layers.kb.loader import load as load_scenario
 from layers.sequencer.loader import WAITER_SKILLS, load
 from layers.sequencer.program import Execution, State
 
@@ -28,8 +29,7 @@ def programs():
 
 
 def test_the_programs_fit_the_scenarios_actions_features_and_states():
-    kb = pytest.importorskip("layers.kb.loader")
-    sc = kb.load(PROGRAMS.parent)
+    sc = load_scenario(PROGRAMS.parent)
     programs = load(PROGRAMS, WAITER_SKILLS, features={f.name: f.categories for f in sc.features},
                     states=sc.state_names, actions={a.name: (a.program, a.params) for a in sc.actions})
     assert {a.program for a in sc.actions} <= set(programs)
