@@ -22,7 +22,8 @@ import time
 from pathlib import Path
 
 from layers.sequencer.loader import load
-from layers.sequencer.program import Context, Execution, SkillEvent
+from layers.sequencer.execution import Execution
+from layers.sequencer.tick import Context, SkillEvent
 
 PROGRAMS = Path(__file__).resolve().parents[1] / "kb" / "waiter" / "programs.toml"
 MS = 1_000_000
@@ -71,7 +72,7 @@ def main() -> int:
         "tick, nothing new": measure(lambda: None, lambda _: quiet.tick(next(clock), NOBODY), n),
         "tick, skill done": measure(fetch_driving, lambda s: s[0].tick(2 * MS, s[1]), n),
         "tick, fsm transition": measure(fsm_watching, lambda s: s[0].tick(2 * MS, s[1]), n),
-        "halt (2 skills)": measure(lambda: started(programs, "talk", args={"text": "hi"})[0],
+        "halt (2 skills)": measure(lambda: started(programs, "talk", args={"utterance": "ask", "text": "hi"})[0],
                                    lambda ex: ex.halt(MS, "preempted"), n),
     }
     print(f"{'case':24} {'calls':>6} {'median us':>10} {'p99 us':>10}")

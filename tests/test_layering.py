@@ -31,7 +31,8 @@ def module_name(path: Path) -> str:
 
 
 def imports(path: Path) -> set[str]:
-    """Every module ``path`` imports, absolute; ``from a import b`` also yields ``a.b`` if it is our module."""
+    """Every module ``path`` imports, absolute: ``from a import b`` is ``a.b`` when that is one of our
+    modules, else ``a``."""
     package = module_name(path).split(".")
     if path.name != "__init__.py":
         package = package[:-1]
@@ -42,8 +43,8 @@ def imports(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom):
             base = package[: len(package) - node.level + 1] if node.level else []
             module = ".".join(base + ([node.module] if node.module else []))
-            names.add(module)
-            names.update(f"{module}.{a.name}" for a in node.names if source(f"{module}.{a.name}"))
+            submodules = {f"{module}.{a.name}" for a in node.names if source(f"{module}.{a.name}")}
+            names.update(submodules if len(submodules) == len(node.names) else {module, *submodules})
     return names
 
 
@@ -77,12 +78,9 @@ def leaks(start: Path) -> list[str]:
     found, seen, todo = [], {start}, [(start, [module_name(start)])]
     while todo:
         path, chain = todo.pop()
-        names = imports(path)
-        for name in sorted(names):
+        for name in sorted(imports(path)):
             if forbidden(name):
-                parent = name.rpartition(".")[0]
-                if not (parent in names and forbidden(parent)):  # `from a import b`: report `a` once
-                    found.append(" -> ".join(chain + [name]))
+                found.append(" -> ".join(chain + [name]))
                 continue
             target = source(name) if name.startswith("layers") else None
             if target is not None and target not in seen:
@@ -130,3 +128,45 @@ def test_the_per_tick_cores_read_no_clock_and_do_no_io():
         paths += [root] if root.is_file() else [p for p in sorted(root.rglob("*.py")) if p.name != "node.py"]
     bad = {module_name(p): sorted(n for n in imports(p) if n.split(".")[0] in NO_CLOCK) for p in paths}
     assert {m: b for m, b in bad.items() if b} == {}
+
+
+def cycles(modules: list[Path]) -> list[list[str]]:
+    """The import cycles among ``modules`` (strongly connected sets of more than one), each sorted."""
+    graph = {module_name(p): {module_name(t) for n in imports(p) if (t := source(n)) in modules} for p in modules}
+    order, low, stack, found = {}, {}, [], []
+
+    def visit(v: str) -> None:  # Tarjan's strongly connected components
+        order[v] = low[v] = len(order)
+        stack.append(v)
+        for w in graph[v]:
+            if w not in order:
+                visit(w)
+                low[v] = min(low[v], low[w])
+            elif w in stack:
+                low[v] = min(low[v], order[w])
+        if low[v] == order[v]:
+            component = []
+            while not component or component[-1] != v:
+                component.append(stack.pop())
+            if len(component) > 1:
+                found.append(sorted(component))
+
+    for v in graph:
+        if v not in order:
+            visit(v)
+    return found
+
+
+def test_the_core_has_no_import_cycle():
+    assert cycles(core_modules()) == []
+
+
+def test_a_cycle_is_found(tmp_path, monkeypatch):
+    pkg = tmp_path / "layers" / "sequencer"
+    pkg.mkdir(parents=True)
+    (pkg / "program.py").write_text("from layers.sequencer.condition import Condition\n")
+    (pkg / "condition.py").write_text("from typing import TYPE_CHECKING\nif TYPE_CHECKING:\n"
+                                      "    from layers.sequencer.program import Context\n")
+    (pkg / "loader.py").write_text("from layers.sequencer import condition, program\n")
+    monkeypatch.setitem(globals(), "REPO", tmp_path)
+    assert cycles(sorted(pkg.glob("*.py"))) == [["layers.sequencer.condition", "layers.sequencer.program"]]

@@ -1,20 +1,26 @@
-"""Conditions of Flexible Programs: a small expression language evaluated on a context.
+"""Conditions of Flexible Programs: a small expression language, parsed, checked and evaluated.
 
-``or``, ``and``, ``not``, comparisons, ``+`` and ``-`` of numbers and parentheses, e.g.
+``or``, ``and``, ``not``, comparisons, ``+`` and ``-`` of numbers, parentheses, numbers, quoted
+strings, ``true``/``false``, e.g.
 ``feature.dialogue.cup_a + feature.dialogue.cup_b > 0.6 and belief_max == "wait_wants"`` or
-``result.grasp == "succeeded"``. The text is parsed into these nodes by
-:mod:`layers.sequencer.loader` (never by ``eval``). Names: ``belief.S``, ``belief_max``,
-``feature.F.C``, ``feature_max.F`` and ``result.N`` (see :mod:`layers.sequencer.program`).
+``result.grasp == "succeeded"``. Names: ``belief.S`` (probability of state S), ``belief_max`` (the most probable state),
+``feature.F.C`` (probability of category C of feature F), ``feature_max.F`` (its most probable
+category), ``result.N`` (the state of the node named N in this execution, ``idle`` if not run).
+
+:func:`parse_condition` turns the text into a syntax tree (never ``eval``); :func:`check_condition`
+also checks the names against what a scenario has (:class:`Names`) and that the whole is a truth
+value; :func:`evaluate` computes it on a tick's :class:`~layers.sequencer.tick.Context`.
 """
 
 from __future__ import annotations
 
+import re
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING, Mapping, Union
+from typing import Collection, Mapping, Union
 
-if TYPE_CHECKING:
-    from layers.sequencer.program import Context
+from layers.suggest import suggest
+from layers.sequencer.tick import Context, State
 
 
 @dataclass(frozen=True)
@@ -82,7 +88,7 @@ def _lookup(dist: Mapping, key: str, what: str):
         raise EvalError(f"{what} has no '{key}'") from None
 
 
-def _value(e: Expr, ctx: "Context", results: Mapping[str, str]):
+def _value(e: Expr, ctx: Context, results: Mapping[str, str]):
     if isinstance(e, Const):
         return e.value
     if isinstance(e, Name):
@@ -120,7 +126,7 @@ def _value(e: Expr, ctx: "Context", results: Mapping[str, str]):
     return not _value(e.operand, ctx, results)
 
 
-def evaluate(cond: Condition, ctx: "Context", results: Mapping[str, str] = MappingProxyType({})) -> bool:
+def evaluate(cond: Condition, ctx: Context, results: Mapping[str, str] = MappingProxyType({})) -> bool:
     """Truth of ``cond`` on the context; raises :class:`EvalError` naming what is missing."""
     try:
         return bool(_value(cond.expr, ctx, results))
@@ -128,3 +134,201 @@ def evaluate(cond: Condition, ctx: "Context", results: Mapping[str, str] = Mappi
         raise EvalError(f"condition '{cond.text}': {exc}") from None
 
 
+class ConditionError(ValueError):
+    """A condition does not parse or names something unknown."""
+
+    def __init__(self, text: str, problem: str, column: int | None = None) -> None:
+        at = f" at column {column + 1}" if column is not None else ""
+        super().__init__(f"condition '{text}': {problem}{at}")
+
+
+_TOKEN = re.compile(r"""\s*(?:
+    (?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)
+  | (?P<str>"[^"]*"|'[^']*')
+  | (?P<op><=|>=|==|!=|<|>|\(|\)|\+|-)
+  | (?P<name>[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*))""", re.X)
+_COMPARE = ("<", "<=", ">", ">=", "==", "!=")
+
+
+def _tokens(text: str) -> list[tuple[str, str, int]]:
+    out, pos = [], 0
+    while True:
+        while pos < len(text) and text[pos].isspace():
+            pos += 1
+        if pos == len(text):
+            out.append(("end", "", pos))
+            return out
+        m = _TOKEN.match(text, pos)
+        if m is None:
+            raise ConditionError(text, f"unexpected character '{text[pos]}'", pos)
+        kind = m.lastgroup
+        value = m.group(kind)
+        out.append((kind, value, m.start(kind)))
+        pos = m.end()
+
+
+class _Parser:
+    def __init__(self, text: str) -> None:
+        self.text, self.toks, self.i = text, _tokens(text), 0
+
+    def peek(self) -> tuple[str, str, int]:
+        return self.toks[self.i]
+
+    def take(self) -> tuple[str, str, int]:
+        t = self.toks[self.i]
+        self.i += 1
+        return t
+
+    def word(self, w: str) -> bool:
+        kind, value, _ = self.peek()
+        return kind == "name" and value == w
+
+    def parse(self) -> Condition:
+        e = self.either()
+        kind, value, col = self.peek()
+        if kind != "end":
+            raise ConditionError(self.text, f"unexpected '{value}'", col)
+        return Condition(self.text, e)
+
+    def either(self):
+        ops = [self.both()]
+        while self.word("or"):
+            self.take()
+            ops.append(self.both())
+        return ops[0] if len(ops) == 1 else BoolOp("or", tuple(ops))
+
+    def both(self):
+        ops = [self.negation()]
+        while self.word("and"):
+            self.take()
+            ops.append(self.negation())
+        return ops[0] if len(ops) == 1 else BoolOp("and", tuple(ops))
+
+    def negation(self):
+        if self.word("not"):
+            self.take()
+            return Not(self.negation())
+        left = self.sum()
+        kind, value, _ = self.peek()
+        if kind == "op" and value in _COMPARE:
+            self.take()
+            return Compare(value, left, self.sum())
+        return left
+
+    def sum(self):
+        e = self.unary()
+        while self.peek()[:2] in (("op", "+"), ("op", "-")):
+            op = self.take()[1]
+            e = Arith(op, e, self.unary())
+        return e
+
+    def unary(self):
+        if self.peek()[:2] == ("op", "-"):
+            self.take()
+            e = self.unary()
+            return Const(-e.value) if isinstance(e, Const) and not isinstance(e.value, (str, bool)) \
+                else Arith("-", Const(0), e)
+        return self.atom()
+
+    def atom(self):
+        kind, value, col = self.take()
+        if kind == "num":
+            return Const(float(value) if any(c in value for c in ".eE") else int(value))
+        if kind == "str":
+            return Const(value[1:-1])
+        if kind == "name" and value in ("true", "false"):
+            return Const(value == "true")
+        if kind == "name" and value not in ("and", "or", "not"):
+            return Name(tuple(value.split(".")))
+        if kind == "op" and value == "(":
+            e = self.either()
+            kind, value, col = self.take()
+            if (kind, value) != ("op", ")"):
+                raise ConditionError(self.text, f"expected ')', got '{value or 'the end'}'", col)
+            return e
+        raise ConditionError(self.text, f"expected a value, a name or '(', got '{value or 'the end'}'", col)
+
+
+def parse_condition(text: str) -> Condition:
+    """Parse a condition into a syntax tree (no names checked)."""
+    return _Parser(text).parse()
+
+
+_ROOTS = {"belief": 2, "belief_max": 1, "feature": 3, "feature_max": 2, "result": 2}
+_NODE_STATES = tuple(s.value for s in State)
+
+
+@dataclass(frozen=True)
+class Names:
+    """What a scenario has, to check a condition's names: node names, states, feature categories
+    (``None``: not known, not checked)."""
+
+    nodes: Collection[str]
+    states: Collection[str] | None
+    features: Mapping[str, Collection[str]] | None
+
+
+def _name_type(text: str, n: Name, known: Names) -> tuple[str, Collection[str] | None]:
+    """Type of a name ('num' or 'str') and the strings it can take (None: not known)."""
+    dotted = ".".join(n.parts)
+    root = n.parts[0]
+    if root not in _ROOTS:
+        raise ConditionError(text, f"unknown name '{dotted}'{suggest(root, _ROOTS)} "
+                             f"(names start with {', '.join(_ROOTS)})")
+    if len(n.parts) != _ROOTS[root]:
+        forms = {"belief": "belief.STATE", "belief_max": "belief_max", "feature": "feature.FEATURE.CATEGORY",
+                 "feature_max": "feature_max.FEATURE", "result": "result.NODE"}
+        raise ConditionError(text, f"'{dotted}' should look like {forms[root]}")
+    if root in ("belief", "belief_max"):
+        if root == "belief" and known.states is not None and n.parts[1] not in known.states:
+            raise ConditionError(text, f"unknown state '{n.parts[1]}'{suggest(n.parts[1], known.states)}")
+        return ("num", None) if root == "belief" else ("str", known.states)
+    if root in ("feature", "feature_max"):
+        cats = None
+        if known.features is not None:
+            f = n.parts[1]
+            if f not in known.features:
+                raise ConditionError(text, f"unknown feature '{f}'{suggest(f, known.features)}")
+            cats = known.features[f]
+            if root == "feature" and n.parts[2] not in cats:
+                raise ConditionError(text, f"feature '{f}' has no category '{n.parts[2]}'{suggest(n.parts[2], cats)}")
+        return ("num", None) if root == "feature" else ("str", cats)
+    if n.parts[1] not in known.nodes:
+        raise ConditionError(text, f"no node named '{n.parts[1]}'{suggest(n.parts[1], known.nodes)}")
+    return "str", _NODE_STATES
+
+
+def _type(text: str, e, known: Names) -> tuple[str, Collection[str] | None]:
+    if isinstance(e, Const):
+        t = "bool" if isinstance(e.value, bool) else "str" if isinstance(e.value, str) else "num"
+        return t, None
+    if isinstance(e, Name):
+        return _name_type(text, e, known)
+    if isinstance(e, Arith):
+        for x in (e.left, e.right):
+            if _type(text, x, known)[0] != "num":
+                raise ConditionError(text, f"'{e.op}' needs numbers")
+        return "num", None
+    if isinstance(e, Compare):
+        (lt, ld), (rt, rd) = _type(text, e.left, known), _type(text, e.right, known)
+        if lt != rt:
+            raise ConditionError(text, f"'{e.op}' compares a {lt} with a {rt}")
+        if e.op not in ("==", "!=") and lt != "num":
+            raise ConditionError(text, f"'{e.op}' needs numbers, got {lt}s")
+        for domain, other in ((ld, e.right), (rd, e.left)):
+            if domain is not None and isinstance(other, Const) and other.value not in domain:
+                raise ConditionError(text, f"'{other.value}' can never match{suggest(other.value, domain)}")
+        return "bool", None
+    operands = e.operands if isinstance(e, BoolOp) else (e.operand,)
+    for x in operands:
+        if _type(text, x, known)[0] != "bool":
+            raise ConditionError(text, f"'{e.op if isinstance(e, BoolOp) else 'not'}' needs true/false operands")
+    return "bool", None
+
+
+def check_condition(text: str, known: Names) -> Condition:
+    cond = parse_condition(text)
+    t, _ = _type(text, cond.expr, known)
+    if t != "bool":
+        raise ConditionError(text, "a condition must be a comparison or true/false")
+    return cond

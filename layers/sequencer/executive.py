@@ -48,9 +48,9 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
 
-from layers.sequencer.program import (
-    Change, Command, Context, Execution, Expand, Param, Program, SkillEvent, State, StartGoal, bind, children,
-)
+from layers.sequencer.execution import Execution
+from layers.sequencer.program import Expand, Program, bind, children
+from layers.sequencer.tick import Change, Command, Context, Param, SkillEvent, StartGoal, State
 
 log = logging.getLogger(__name__)
 

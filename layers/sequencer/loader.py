@@ -28,8 +28,8 @@ A node is a table with exactly one kind key:
 ``check = "cond"``     succeed if the condition holds, fail if not
 =====================  =================================================================
 
-A program may take arguments: ``params = ["target"]``. Conditions: see :mod:`layers.sequencer.program`;
-they are parsed here into a small syntax tree (``or``, ``and``, ``not``, comparisons, ``+``/``-``,
+A program may take arguments: ``params = ["target"]``. Conditions (:mod:`layers.sequencer.condition`)
+are parsed into a small syntax tree (``or``, ``and``, ``not``, comparisons, ``+``/``-``,
 parentheses, numbers, quoted strings, ``true``/``false``, dotted names), never evaluated by Python.
 
 Every error is a :class:`ProgramError` naming the file (and line when it can be found), the key,
@@ -51,9 +51,9 @@ from typing import Any, Collection, Mapping
 
 from layers.kb.errors import KbError
 from layers.suggest import suggest
-from layers.sequencer.condition import Arith, BoolOp, Compare, Condition, Const, Name, Not
+from layers.sequencer.condition import Condition, ConditionError, Const, Names, check_condition
 from layers.sequencer.program import (
-    Branch, Check, Expand, Node, Parallel, Program, Retry, Select, Sequence, Skill, State, Timeout, Wait,
+    Branch, Check, Expand, Node, Parallel, Program, Retry, Select, Sequence, Skill, Timeout, Wait,
 )
 
 log = logging.getLogger(__name__)
@@ -87,207 +87,6 @@ class ProgramError(KbError):
     """A Flexible Program is malformed; the message names file, line, key and node path."""
 
 
-class ConditionError(ValueError):
-    """A condition does not parse or names something unknown."""
-
-    def __init__(self, text: str, problem: str, column: int | None = None) -> None:
-        at = f" at column {column + 1}" if column is not None else ""
-        super().__init__(f"condition '{text}': {problem}{at}")
-
-
-# --- conditions ---------------------------------------------------------------------------------
-
-_TOKEN = re.compile(r"""\s*(?:
-    (?P<num>(?:\d+\.?\d*|\.\d+)(?:[eE][-+]?\d+)?)
-  | (?P<str>"[^"]*"|'[^']*')
-  | (?P<op><=|>=|==|!=|<|>|\(|\)|\+|-)
-  | (?P<name>[A-Za-z_]\w*(?:\.[A-Za-z_]\w*)*))""", re.X)
-_COMPARE = ("<", "<=", ">", ">=", "==", "!=")
-
-
-def _tokens(text: str) -> list[tuple[str, str, int]]:
-    out, pos = [], 0
-    while True:
-        while pos < len(text) and text[pos].isspace():
-            pos += 1
-        if pos == len(text):
-            out.append(("end", "", pos))
-            return out
-        m = _TOKEN.match(text, pos)
-        if m is None:
-            raise ConditionError(text, f"unexpected character '{text[pos]}'", pos)
-        kind = m.lastgroup
-        value = m.group(kind)
-        out.append((kind, value, m.start(kind)))
-        pos = m.end()
-
-
-class _Parser:
-    def __init__(self, text: str) -> None:
-        self.text, self.toks, self.i = text, _tokens(text), 0
-
-    def peek(self) -> tuple[str, str, int]:
-        return self.toks[self.i]
-
-    def take(self) -> tuple[str, str, int]:
-        t = self.toks[self.i]
-        self.i += 1
-        return t
-
-    def word(self, w: str) -> bool:
-        kind, value, _ = self.peek()
-        return kind == "name" and value == w
-
-    def parse(self) -> Condition:
-        e = self.either()
-        kind, value, col = self.peek()
-        if kind != "end":
-            raise ConditionError(self.text, f"unexpected '{value}'", col)
-        return Condition(self.text, e)
-
-    def either(self):
-        ops = [self.both()]
-        while self.word("or"):
-            self.take()
-            ops.append(self.both())
-        return ops[0] if len(ops) == 1 else BoolOp("or", tuple(ops))
-
-    def both(self):
-        ops = [self.negation()]
-        while self.word("and"):
-            self.take()
-            ops.append(self.negation())
-        return ops[0] if len(ops) == 1 else BoolOp("and", tuple(ops))
-
-    def negation(self):
-        if self.word("not"):
-            self.take()
-            return Not(self.negation())
-        left = self.sum()
-        kind, value, _ = self.peek()
-        if kind == "op" and value in _COMPARE:
-            self.take()
-            return Compare(value, left, self.sum())
-        return left
-
-    def sum(self):
-        e = self.unary()
-        while self.peek()[:2] in (("op", "+"), ("op", "-")):
-            op = self.take()[1]
-            e = Arith(op, e, self.unary())
-        return e
-
-    def unary(self):
-        if self.peek()[:2] == ("op", "-"):
-            self.take()
-            e = self.unary()
-            return Const(-e.value) if isinstance(e, Const) and not isinstance(e.value, (str, bool)) \
-                else Arith("-", Const(0), e)
-        return self.atom()
-
-    def atom(self):
-        kind, value, col = self.take()
-        if kind == "num":
-            return Const(float(value) if any(c in value for c in ".eE") else int(value))
-        if kind == "str":
-            return Const(value[1:-1])
-        if kind == "name" and value in ("true", "false"):
-            return Const(value == "true")
-        if kind == "name" and value not in ("and", "or", "not"):
-            return Name(tuple(value.split(".")))
-        if kind == "op" and value == "(":
-            e = self.either()
-            kind, value, col = self.take()
-            if (kind, value) != ("op", ")"):
-                raise ConditionError(self.text, f"expected ')', got '{value or 'the end'}'", col)
-            return e
-        raise ConditionError(self.text, f"expected a value, a name or '(', got '{value or 'the end'}'", col)
-
-
-def parse_condition(text: str) -> Condition:
-    """Parse a condition into a syntax tree (no names checked)."""
-    return _Parser(text).parse()
-
-
-_ROOTS = {"belief": 2, "belief_max": 1, "feature": 3, "feature_max": 2, "result": 2}
-_NODE_STATES = tuple(s.value for s in State)
-
-
-@dataclass(frozen=True)
-class _Names:
-    nodes: Collection[str]
-    states: Collection[str] | None
-    features: Mapping[str, Collection[str]] | None
-
-
-def _name_type(text: str, n: Name, known: _Names) -> tuple[str, Collection[str] | None]:
-    """Type of a name ('num' or 'str') and the strings it can take (None: not known)."""
-    dotted = ".".join(n.parts)
-    root = n.parts[0]
-    if root not in _ROOTS:
-        raise ConditionError(text, f"unknown name '{dotted}'{suggest(root, _ROOTS)} "
-                             f"(names start with {', '.join(_ROOTS)})")
-    if len(n.parts) != _ROOTS[root]:
-        forms = {"belief": "belief.STATE", "belief_max": "belief_max", "feature": "feature.FEATURE.CATEGORY",
-                 "feature_max": "feature_max.FEATURE", "result": "result.NODE"}
-        raise ConditionError(text, f"'{dotted}' should look like {forms[root]}")
-    if root in ("belief", "belief_max"):
-        if root == "belief" and known.states is not None and n.parts[1] not in known.states:
-            raise ConditionError(text, f"unknown state '{n.parts[1]}'{suggest(n.parts[1], known.states)}")
-        return ("num", None) if root == "belief" else ("str", known.states)
-    if root in ("feature", "feature_max"):
-        cats = None
-        if known.features is not None:
-            f = n.parts[1]
-            if f not in known.features:
-                raise ConditionError(text, f"unknown feature '{f}'{suggest(f, known.features)}")
-            cats = known.features[f]
-            if root == "feature" and n.parts[2] not in cats:
-                raise ConditionError(text, f"feature '{f}' has no category '{n.parts[2]}'{suggest(n.parts[2], cats)}")
-        return ("num", None) if root == "feature" else ("str", cats)
-    if n.parts[1] not in known.nodes:
-        raise ConditionError(text, f"no node named '{n.parts[1]}'{suggest(n.parts[1], known.nodes)}")
-    return "str", _NODE_STATES
-
-
-def _type(text: str, e, known: _Names) -> tuple[str, Collection[str] | None]:
-    if isinstance(e, Const):
-        t = "bool" if isinstance(e.value, bool) else "str" if isinstance(e.value, str) else "num"
-        return t, None
-    if isinstance(e, Name):
-        return _name_type(text, e, known)
-    if isinstance(e, Arith):
-        for x in (e.left, e.right):
-            if _type(text, x, known)[0] != "num":
-                raise ConditionError(text, f"'{e.op}' needs numbers")
-        return "num", None
-    if isinstance(e, Compare):
-        (lt, ld), (rt, rd) = _type(text, e.left, known), _type(text, e.right, known)
-        if lt != rt:
-            raise ConditionError(text, f"'{e.op}' compares a {lt} with a {rt}")
-        if e.op not in ("==", "!=") and lt != "num":
-            raise ConditionError(text, f"'{e.op}' needs numbers, got {lt}s")
-        for domain, other in ((ld, e.right), (rd, e.left)):
-            if domain is not None and isinstance(other, Const) and other.value not in domain:
-                raise ConditionError(text, f"'{other.value}' can never match{suggest(other.value, domain)}")
-        return "bool", None
-    operands = e.operands if isinstance(e, BoolOp) else (e.operand,)
-    for x in operands:
-        if _type(text, x, known)[0] != "bool":
-            raise ConditionError(text, f"'{e.op if isinstance(e, BoolOp) else 'not'}' needs true/false operands")
-    return "bool", None
-
-
-def check_condition(text: str, known: _Names) -> Condition:
-    cond = parse_condition(text)
-    t, _ = _type(text, cond.expr, known)
-    if t != "bool":
-        raise ConditionError(text, "a condition must be a comparison or true/false")
-    return cond
-
-
-# --- programs -----------------------------------------------------------------------------------
-
 def _is_scalar(v: Any) -> bool:
     return isinstance(v, (str, int, float, bool))
 
@@ -320,7 +119,7 @@ class _Loader:
             if not isinstance(nodes, Mapping) or not nodes:
                 raise self.error(("programs", p, "nodes"), "expected a table [programs.NAME.nodes] of named nodes")
             names.extend(nodes)
-        self.known = _Names(frozenset(names), None if states is None else tuple(states),
+        self.known = Names(frozenset(names), None if states is None else tuple(states),
                             None if features is None else {f: tuple(c) for f, c in features.items()})
 
     def error(self, key: tuple, problem: str, node_path: str | None = None) -> ProgramError:

@@ -32,7 +32,8 @@ from typing import Mapping
 
 from layers import controllers
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
-from layers.sequencer.program import Program, StartGoal
+from layers.sequencer.program import Program
+from layers.sequencer.tick import StartGoal
 from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
 from layers.transport.messages import (
     Belief, Clock, DecideRequest, Decision, Executed, Features, SequencerStatus, SkillGoal, SkillStatus,

@@ -6,7 +6,8 @@ Status letters in the tables: I idle, R running, S succeeded, F failed, H halted
 
 from __future__ import annotations
 
-from layers.sequencer.program import Context, Execution, SkillEvent, StartGoal, State
+from layers.sequencer.execution import Execution
+from layers.sequencer.tick import Context, SkillEvent, StartGoal, State
 
 LETTER = {State.IDLE: "I", State.RUNNING: "R", State.SUCCEEDED: "S", State.FAILED: "F", State.HALTED: "H"}
 

@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, goals
 from layers.sequencer.loader import WAITER_SKILLS, load
-from layers.sequencer.program import CancelGoal
+from layers.sequencer.tick import CancelGoal
 
 S = 1_000_000_000
 MS = 1_000_000

@@ -12,11 +12,10 @@ from hypothesis import strategies as st
 
 from tests.sequencer.scripted import Driver
 
-from layers.sequencer.loader import parse_condition
-from layers.sequencer.program import (
-    Branch, CancelGoal, Check, Context, Execution, Expand, Parallel, Program, Retry, Select,
-    Sequence, Skill, SkillEvent, StartGoal, State, Timeout, Wait, evaluate, EvalError,
-)
+from layers.sequencer.condition import EvalError, evaluate, parse_condition
+from layers.sequencer.execution import Execution
+from layers.sequencer.program import Branch, Check, Expand, Parallel, Program, Retry, Select, Sequence, Skill, Timeout, Wait
+from layers.sequencer.tick import CancelGoal, Context, SkillEvent, StartGoal, State
 
 S = 1_000_000_000  # one second in ns
 

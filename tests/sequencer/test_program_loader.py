@@ -7,10 +7,10 @@ import textwrap
 
 import pytest
 
-from layers.sequencer.loader import (
-    ConditionError, ProgramError, SkillSpec, WAITER_SKILLS, check_condition, load, parse_condition, _Names,
+from layers.sequencer.loader import ProgramError, SkillSpec, WAITER_SKILLS, load
+from layers.sequencer.condition import (
+    Arith, BoolOp, Compare, ConditionError, Const, Name, Names as _Names, Not, check_condition, parse_condition,
 )
-from layers.sequencer.condition import Arith, BoolOp, Compare, Const, Name, Not
 from layers.sequencer.program import Expand, Parallel, Retry, Select, Sequence, Skill, Timeout, Wait
 
 GOOD = """\

@@ -10,7 +10,8 @@ from tests.sequencer.scripted import Driver
 
 from layers.kb.loader import load as load_scenario
 from layers.sequencer.loader import WAITER_SKILLS, load
-from layers.sequencer.program import Execution, State
+from layers.sequencer.execution import Execution
+from layers.sequencer.tick import State
 
 S = 1_000_000_000
 PROGRAMS = Path(__file__).resolve().parents[2] / "kb" / "waiter" / "programs.toml"
