@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from layers.control.skills import Param, SkillFeedback, SkillResult, SkillServer
+from layers.control.skills import SKILLS as SPECS, Param, SkillFeedback, SkillResult, SkillServer
 from sim.forcetorque import held_mass
 from sim.localization import wrap_float
 from sim.people import ROBOT_UTTERANCES
@@ -81,15 +81,13 @@ class SimSkill:
 
 class DriveToPos(SimSkill):
     name = "DriveToPos"
-    resources = frozenset({"base"})
+    resources = SPECS[name].resources
     V_MAX, W_MAX = 0.6, 0.8
 
     def __init__(self, world: World) -> None:
         super().__init__(world)
         nodes = tuple(world.layout.nodes)
-        self.params = (Param("target", str, choices=nodes, doc="node of the topological graph"),
-                       Param("timeout_s", float, 60.0), Param("tolerance_m", float, 0.12),
-                       Param("stuck_s", float, 3.0))
+        self.params = SPECS[self.name].robot_params({"target": nodes})
 
     APPROACH_M = 0.45
 
@@ -178,7 +176,7 @@ class DriveToPos(SimSkill):
 class _ArmSkill(SimSkill):
     """A sequence of phases, each an arm/gripper target and a check when it has settled."""
 
-    resources = frozenset({"arm", "base"})
+    resources = SPECS["GraspObject"].resources   # PlaceObject's too: the arm on the base
     REACH_M = 0.65
     SETTLE_S = 4.0
 
@@ -229,7 +227,7 @@ class _ArmSkill(SimSkill):
 class GraspObject(_ArmSkill):
     name = "GraspObject"
     phases = ("perceive", "pregrasp", "descend", "close", "lift")
-    params = (Param("object", str, "cup", ("cup",)), Param("timeout_s", float, 30.0))
+    params = SPECS[name].robot_params({"object": ("cup",)}, {"object": "cup"})
     PERCEPTION_SIGMA_M = 0.004
     PERCEIVE_S = 1.0
     """The camera looks at the surface this long before the arm moves (or the grasp gives up)."""
@@ -292,8 +290,8 @@ class PlaceObject(_ArmSkill):
 
     def __init__(self, world: World) -> None:
         super().__init__(world)
-        self.params = (Param("location", str, "here", ("here",) + tuple(world.layout.furniture)),
-                       Param("timeout_s", float, 30.0))
+        self.params = SPECS[self.name].robot_params({"location": ("here",) + tuple(world.layout.furniture)},
+                                                     {"location": "here"})
 
     def _step(self, now_ns: int) -> SkillFeedback | SkillResult:
         w, ph, L = self.world, self.phase(), self.world.layout
@@ -383,10 +381,8 @@ class PlaceObject(_ArmSkill):
 
 class SpeakText(SimSkill):
     name = "SpeakText"
-    resources = frozenset({"voice"})
-    # ``utterance`` is the dialogue act the person hears; ``text`` the words, for people and logs
-    params = (Param("utterance", str, choices=ROBOT_UTTERANCES), Param("text", str, ""),
-              Param("duration_s", float, 1.5))
+    resources = SPECS[name].resources
+    params = SPECS[name].robot_params({"utterance": ROBOT_UTTERANCES})
 
     def _step(self, now_ns: int) -> SkillFeedback | SkillResult:
         t = self.elapsed_s(now_ns)
@@ -398,8 +394,8 @@ class SpeakText(SimSkill):
 
 class MonitorHumanActivity(SimSkill):
     name = "MonitorHumanActivity"
-    resources = frozenset({"camera"})
-    params = (Param("duration_s", float, 3.0),)
+    resources = SPECS[name].resources
+    params = SPECS[name].robot_params(defaults={"duration_s": 3.0})
 
     def _start(self) -> None:
         self.world.camera_on = True

@@ -1,9 +1,12 @@
 """Robot-agnostic skills: goal in, feedback while running, one result, cancel at any time.
 
 The control layer offers the sequencer a small set of skills (seed 001, IV.C: DriveToPos,
-GraspObject, PlaceObject, SpeakText, MonitorHumanActivity). A skill is a state machine stepped
-at the control rate on simulated (or robot) time; this module fixes what every implementation
-looks like, so that the simulated robot in ``sim/`` and a real robot are interchangeable:
+GraspObject, PlaceObject, SpeakText, MonitorHumanActivity), listed once in :data:`SKILLS`: each
+:class:`SkillSpec` names the skill's parameters and the resources a goal holds. The sequencer
+checks Flexible Programs against it, and a robot implements it (narrowing the allowed values to
+its world, :meth:`SkillSpec.robot_params`). A skill is a state machine stepped at the control
+rate on simulated (or robot) time; this module fixes what every implementation looks like, so
+that the simulated robot in ``sim/`` and a real robot are interchangeable:
 
 - a :class:`SkillGoal` names the skill, carries a goal id and parameters checked against the
   skill's :class:`Param` specs (:func:`check_params`);
@@ -13,17 +16,18 @@ looks like, so that the simulated robot in ``sim/`` and a real robot are interch
 
 :class:`SkillServer` runs the goals: one active goal per skill; a new goal for a skill, or for a
 skill that shares a resource (``base``, ``arm``, ``voice`` ...), aborts the running one. Every
-change is reported as a :class:`SkillStatus` whose ``state`` walks
-``accepted -> running -> succeeded | failed | aborted`` (DESIGN.md, key
-``{ns}/control/skill/{name}/status``). The server has no clock and no I/O: time comes in as
-``now_ns``.
+change is reported as a :class:`SkillStatus` whose ``state`` (:class:`SkillState`, the one list
+of goal states; :data:`OUTCOMES` its ends) walks ``accepted -> running -> succeeded | failed |
+aborted`` (DESIGN.md, key ``{ns}/control/skill/{name}/status``). The server has no clock and no
+I/O: time comes in as ``now_ns``.
 """
 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import Enum
+from types import MappingProxyType
 from typing import Any, Iterable, Mapping, Protocol
 
 from layers.suggest import suggest
@@ -45,6 +49,10 @@ class SkillState(str, Enum):
         return self in (SkillState.SUCCEEDED, SkillState.FAILED, SkillState.ABORTED)
 
 
+OUTCOMES: tuple[str, ...] = tuple(s.value for s in SkillState if s.terminal)
+"""How a goal (and an executed action) can end: succeeded, failed, aborted."""
+
+
 class SkillError(ValueError):
     """A goal is malformed; the message names the skill, the parameter and what was expected."""
 
@@ -58,6 +66,55 @@ class Param:
     default: Any = None
     choices: tuple[Any, ...] = ()
     doc: str = ""
+
+
+@dataclass(frozen=True)
+class SkillSpec:
+    """A skill as the control layer offers it, whatever the robot: its parameters (``default``
+    ``None``: a goal must give it) and the resources a goal holds while it runs."""
+
+    name: str
+    params: tuple[Param, ...]
+    resources: frozenset[str]
+    doc: str = ""
+
+    @property
+    def required(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params if p.default is None)
+
+    @property
+    def optional(self) -> tuple[str, ...]:
+        return tuple(p.name for p in self.params if p.default is not None)
+
+    def robot_params(self, choices: Mapping[str, tuple[Any, ...]] = MappingProxyType({}),
+                     defaults: Mapping[str, Any] = MappingProxyType({})) -> tuple[Param, ...]:
+        """The parameters as one robot takes them: ``choices`` narrows a parameter to the values
+        of its world (the nodes of its map ...), ``defaults`` fills in what the robot can assume."""
+        names = [p.name for p in self.params]
+        for key in (*choices, *defaults):
+            if key not in names:
+                raise SkillError(f"skill {self.name}: no parameter '{key}'{suggest(key, names)}")
+        return tuple(replace(p, choices=tuple(choices.get(p.name, p.choices)),
+                             default=defaults.get(p.name, p.default)) for p in self.params)
+
+
+SKILLS: Mapping[str, SkillSpec] = MappingProxyType({s.name: s for s in (
+    SkillSpec("DriveToPos", (Param("target", str, doc="node of the navigation graph"),
+                             Param("timeout_s", float, 60.0), Param("tolerance_m", float, 0.12),
+                             Param("stuck_s", float, 3.0, doc="no progress this long: stuck")),
+              frozenset({"base"}), "drive along the navigation graph to a node"),
+    SkillSpec("GraspObject", (Param("object", str), Param("timeout_s", float, 30.0)),
+              frozenset({"arm", "base"}), "grasp an object within reach and lift it"),
+    SkillSpec("PlaceObject", (Param("location", str), Param("timeout_s", float, 30.0)),
+              frozenset({"arm", "base"}), "put the held object down on a surface"),
+    SkillSpec("SpeakText", (Param("utterance", str, doc="the dialogue act the person hears"),
+                            Param("text", str, "", doc="the words, for people and logs"),
+                            Param("duration_s", float, 1.5)),
+              frozenset({"voice"}), "say one robot utterance"),
+    SkillSpec("MonitorHumanActivity", (Param("duration_s", float),),
+              frozenset({"camera"}), "watch the person's activity for a while"),
+)})
+"""The control layer's skills (seed 001, IV.C), the one list the sequencer and the robots share."""
 
 
 @dataclass(frozen=True)

@@ -43,6 +43,7 @@ from typing import Sequence
 import numpy as np
 
 from layers.clock import TICK_NS
+from layers.control.skills import OUTCOMES
 from layers.filter import holding as holding_math
 from layers.filter import joint
 from layers.filter.features import FORCE_TORQUE, LOCALIZATION, FeatureFilters
@@ -55,7 +56,6 @@ from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
-OUTCOMES = ("succeeded", "failed", "aborted")
 UNKNOWN = {"speech": "unknown utterance", "activity": "unknown activity"}
 TOLERANCE = 1e-6
 

@@ -21,7 +21,7 @@ from layers.sequencer.program import (
     Check, Expand, Node, Parallel, Program, Retry, Select, Sequence, Skill, Timeout, Wait, bind, children,
 )
 from layers.sequencer.tick import (
-    DONE, CancelGoal, Change, Command, Context, Param, SkillEvent, StartGoal, State, Tick, _TERMINAL_STATUSES,
+    DONE, CancelGoal, Change, Command, Context, Param, SkillEvent, StartGoal, State, Tick,
 )
 
 log = logging.getLogger(__name__)
@@ -141,7 +141,7 @@ class Execution:
         self._events = {}
         for e in ctx.events:
             prev = self._events.get(e.goal_id)
-            if prev is None or prev.status not in _TERMINAL_STATUSES:
+            if prev is None or not prev.terminal:
                 self._events[e.goal_id] = e
 
     def _end(self) -> Tick:
@@ -161,7 +161,7 @@ class Execution:
             return
         if isinstance(r.spec, Skill):
             e = self._events.get(r.goal_id)
-            if e is not None and e.status in _TERMINAL_STATUSES:
+            if e is not None and e.terminal:
                 self._step(r)  # it ended in this tick: keep its own outcome, nothing to cancel
                 return
             self._cmds.append(CancelGoal(r.goal_id, r.spec.skill, reason, r.path))
@@ -274,7 +274,7 @@ class Execution:
         spec = r.spec
         if isinstance(spec, Skill):
             e = self._events.get(r.goal_id)
-            if e is None or e.status not in _TERMINAL_STATUSES:
+            if e is None or not e.terminal:
                 return
             if e.status == "succeeded":
                 self._set(r, State.SUCCEEDED, e.reason)

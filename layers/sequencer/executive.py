@@ -48,6 +48,7 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping
 
+from layers.control.skills import SkillState
 from layers.sequencer.execution import Execution
 from layers.sequencer.program import Expand, Program, bind, children
 from layers.sequencer.tick import Change, Command, Context, Param, SkillEvent, StartGoal, State
@@ -55,9 +56,11 @@ from layers.sequencer.tick import Change, Command, Context, Param, SkillEvent, S
 log = logging.getLogger(__name__)
 
 MODES = ("reasoner", "fsm")
-OUTCOME = {State.SUCCEEDED: "succeeded", State.FAILED: "failed", State.HALTED: "aborted"}
-NODE_STATE = {State.IDLE: "idle", State.RUNNING: "running", State.SUCCEEDED: "succeeded",
-              State.FAILED: "failed", State.HALTED: "aborted"}
+OUTCOME = {State.SUCCEEDED: SkillState.SUCCEEDED.value, State.FAILED: SkillState.FAILED.value,
+           State.HALTED: SkillState.ABORTED.value}
+"""How a program ended, in the skills' words (:data:`layers.control.skills.OUTCOMES`)."""
+NODE_STATE = {s: OUTCOME.get(s, s.value) for s in State}
+"""A node's state as reported: its own, but a halted node is ``aborted``, as its goals are."""
 
 
 @dataclass(frozen=True)

@@ -44,11 +44,11 @@ from __future__ import annotations
 import logging
 import re
 import tomllib
-from dataclasses import dataclass
 from pathlib import Path
 from types import MappingProxyType
 from typing import Any, Collection, Mapping
 
+from layers.control.skills import SKILLS, SkillSpec
 from layers.kb.errors import KbError
 from layers.suggest import suggest
 from layers.sequencer.condition import Condition, ConditionError, Const, Names, check_condition
@@ -58,23 +58,6 @@ from layers.sequencer.program import (
 
 log = logging.getLogger(__name__)
 
-
-@dataclass(frozen=True)
-class SkillSpec:
-    """The parameters a skill server takes."""
-
-    required: tuple[str, ...]
-    optional: tuple[str, ...] = ()
-
-
-#: The skills of seed 001 (section IV.C) as the waiter's control layer offers them.
-WAITER_SKILLS: Mapping[str, SkillSpec] = MappingProxyType({
-    "DriveToPos": SkillSpec(("target",)),
-    "GraspObject": SkillSpec(("object",)),
-    "PlaceObject": SkillSpec(("location",)),
-    "SpeakText": SkillSpec(("utterance",), ("text",)),
-    "MonitorHumanActivity": SkillSpec(("duration_s",)),
-})
 
 KINDS = ("skill", "sequence", "select", "parallel", "retry", "timeout_s", "timeout_ns",
          "expand", "wait_s", "wait_ns", "check")
@@ -95,7 +78,9 @@ class _Loader:
     def __init__(self, path: Path | None, raw: Mapping, skills: Mapping[str, SkillSpec | Collection[str]],
                  features: Mapping[str, Collection[str]] | None, states: Collection[str] | None) -> None:
         self.path = path
-        self.skills = {k: v if isinstance(v, SkillSpec) else SkillSpec(tuple(v)) for k, v in skills.items()}
+        # skill -> (the parameters a skill node must give, all it may give)
+        self.skills = {k: (v.required, (*v.required, *v.optional)) if isinstance(v, SkillSpec) else (tuple(v), tuple(v))
+                       for k, v in skills.items()}
         for key in raw:
             if key != "programs":
                 raise self.error((key,), f"unknown top-level key '{key}'{suggest(key, ['programs'])}; "
@@ -249,13 +234,12 @@ class _Loader:
         if not isinstance(skill, str) or skill not in self.skills:
             hint = suggest(str(skill), self.skills) or f"; the skills are {', '.join(sorted(self.skills))}"
             raise self.error(key, f"unknown skill {skill!r}{hint}", path)
-        spec = self.skills[skill]
+        required, valid = self.skills[skill]
         params = self._values(p, key, path, t, ("skill",))
-        valid = (*spec.required, *spec.optional)
         for k in params:
             if k not in valid:
                 raise self.error(key, f"skill '{skill}' has no parameter '{k}'{suggest(k, valid)}", path)
-        for k in spec.required:
+        for k in required:
             if k not in params:
                 raise self.error(key, f"skill '{skill}' needs parameter '{k}'", path)
         return Skill(name, skill, MappingProxyType(params))
@@ -318,12 +302,13 @@ def _read(source: Path | str | Mapping) -> tuple[Path | None, Mapping]:
         raise ProgramError(path, None, f"not valid TOML: {exc}", int(m.group(1)) if m else None) from None
 
 
-def load(source: Path | str | Mapping, skills: Mapping[str, SkillSpec | Collection[str]] = WAITER_SKILLS, *,
+def load(source: Path | str | Mapping, skills: Mapping[str, SkillSpec | Collection[str]] = SKILLS, *,
          features: Mapping[str, Collection[str]] | None = None, states: Collection[str] | None = None,
          actions: Mapping[str, str | tuple[str, Mapping[str, Any]]] | None = None) -> Mapping[str, Program]:
     """Programs by name from a TOML file (path) or its parsed dict, every one checked.
 
-    ``skills``: skill name -> :class:`SkillSpec` (or the collection of its required parameters).
+    ``skills``: skill name -> :class:`~layers.control.skills.SkillSpec` (default: the control
+    layer's :data:`~layers.control.skills.SKILLS`), or the collection of its parameters, all required.
     ``features`` (feature -> categories) and ``states``, when given, check the names conditions use.
     ``actions`` (action -> program name, or (program, arguments)), when given, checks that every
     action's program exists and takes those arguments.

@@ -203,11 +203,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def load_scenario(root: Path) -> tuple[Mapping[str, Program], dict, str | None]:
     """The programs (checked against the scenario), the actions and the kb's safe action, if any."""
     from layers import kb
-    from layers.sequencer.loader import WAITER_SKILLS, load
+    from layers.sequencer.loader import load
 
     sc = kb.load(root)
     actions = {a.name: (a.program, dict(a.params)) for a in sc.actions}
-    programs = load(root / "programs.toml", WAITER_SKILLS, features={f.name: f.categories for f in sc.features},
+    programs = load(root / "programs.toml", features={f.name: f.categories for f in sc.features},
                     states=sc.state_names, actions=actions)
     safe = (sc.reserved.get("sequencer") or {}).get("safe_action")
     return programs, actions, safe

@@ -14,6 +14,8 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping, Union
 
+from layers.control.skills import SkillState
+
 Param = Union[str, int, float, bool, tuple]
 """A program argument or skill parameter value, as the kb gives it."""
 
@@ -29,21 +31,27 @@ class State(str, enum.Enum):
 
 
 DONE = (State.SUCCEEDED, State.FAILED, State.HALTED)
-SKILL_STATUSES = ("accepted", "running", "succeeded", "failed", "aborted")
-_TERMINAL_STATUSES = ("succeeded", "failed", "aborted")
 
 
 @dataclass(frozen=True)
 class SkillEvent:
-    """A skill server's report on a goal."""
+    """A skill server's report on a goal; ``status`` is a :class:`~layers.control.skills.SkillState` value."""
 
     goal_id: str
     status: str
     reason: str = ""
 
     def __post_init__(self) -> None:
-        if self.status not in SKILL_STATUSES:
-            raise ValueError(f"skill event for '{self.goal_id}': status '{self.status}', expected one of {SKILL_STATUSES}")
+        if self.status not in _STATUSES:
+            raise ValueError(f"skill event for '{self.goal_id}': status '{self.status}', expected one of {_STATUSES}")
+
+    @property
+    def terminal(self) -> bool:
+        """The goal has ended (succeeded, failed or aborted)."""
+        return SkillState(self.status).terminal
+
+
+_STATUSES = tuple(s.value for s in SkillState)
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, goals
-from layers.sequencer.loader import WAITER_SKILLS, load
+from layers.sequencer.loader import load
 from layers.sequencer.tick import CancelGoal
 
 S = 1_000_000_000
@@ -35,7 +35,7 @@ ACTIONS = {
 
 @pytest.fixture(scope="module")
 def programs():
-    return load(ROOT / "programs.toml", WAITER_SKILLS)
+    return load(ROOT / "programs.toml")
 
 
 def belief(stamp_ns: int, top: str = "wait_wants") -> Snapshot:

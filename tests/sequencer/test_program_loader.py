@@ -7,7 +7,8 @@ import textwrap
 
 import pytest
 
-from layers.sequencer.loader import ProgramError, SkillSpec, WAITER_SKILLS, load
+from layers.control.skills import SKILLS
+from layers.sequencer.loader import ProgramError, load
 from layers.sequencer.condition import (
     Arith, BoolOp, Compare, ConditionError, Const, Name, Names as _Names, Not, check_condition, parse_condition,
 )
@@ -206,6 +207,12 @@ def test_condition_literals_parse_to_numbers_strings_and_booleans():
     assert parse_condition("a or b or c").expr == BoolOp("or", (Name(("a",)), Name(("b",)), Name(("c",))))
 
 
-def test_waiter_skills_list_the_papers_five():
-    assert sorted(WAITER_SKILLS) == ["DriveToPos", "GraspObject", "MonitorHumanActivity", "PlaceObject", "SpeakText"]
-    assert WAITER_SKILLS["PlaceObject"] == SkillSpec(("location",))
+def test_programs_are_checked_against_the_control_layers_five_skills():
+    assert sorted(SKILLS) == ["DriveToPos", "GraspObject", "MonitorHumanActivity", "PlaceObject", "SpeakText"]
+    assert (SKILLS["SpeakText"].required, SKILLS["SpeakText"].optional) == (("utterance",), ("text", "duration_s"))
+    raw = {"programs": {"p": {"root": "a", "nodes": {"a": {"skill": "SpeakText", "utterance": "ask",
+                                                           "duration_s": 2.0}}}}}
+    assert load(raw)["p"].root == Skill("a", "SpeakText", {"utterance": "ask", "duration_s": 2.0})
+    raw["programs"]["p"]["nodes"]["a"] = {"skill": "SpeakText", "duration_s": 2.0}
+    with pytest.raises(ProgramError, match="node p/a: skill 'SpeakText' needs parameter 'utterance'"):
+        load(raw)

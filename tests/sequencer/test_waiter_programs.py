@@ -9,7 +9,7 @@ import pytest
 from tests.sequencer.scripted import Driver
 
 from layers.kb.loader import load as load_scenario
-from layers.sequencer.loader import WAITER_SKILLS, load
+from layers.sequencer.loader import load
 from layers.sequencer.execution import Execution
 from layers.sequencer.tick import State
 
@@ -26,12 +26,12 @@ AT_TABLE_B = {"location": {"table_b": 0.7, "table_a": 0.3}}
 
 @pytest.fixture(scope="module")
 def programs():
-    return load(PROGRAMS, WAITER_SKILLS)
+    return load(PROGRAMS)
 
 
 def test_the_programs_fit_the_scenarios_actions_features_and_states():
     sc = load_scenario(PROGRAMS.parent)
-    programs = load(PROGRAMS, WAITER_SKILLS, features={f.name: f.categories for f in sc.features},
+    programs = load(PROGRAMS, features={f.name: f.categories for f in sc.features},
                     states=sc.state_names, actions={a.name: (a.program, a.params) for a in sc.actions})
     assert {a.program for a in sc.actions} <= set(programs)
 
