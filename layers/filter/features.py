@@ -8,10 +8,10 @@
 - one action-driven HMM (eq. 5) per ``[hmm.NAME]`` table, with ``T[u, s, s']`` as the kb gives
   it and ``O[m, s]`` the kb's ``O[s, m]`` transposed (the layout of :mod:`layers.filter.hmm`);
   the first utterance of the table is the idle one;
-- the holding filter (:mod:`layers.filter.holding`) for the holding feature, whose categories
-  are named by the kb's ``[holding]`` table (else by ``holding_categories``: held, empty), with
-  that table's sensor-model numbers; ``attempt_success`` is the kb's ``p_grasp`` parameter when
-  there is one and ``[holding]`` does not give it;
+- the holding filter (:mod:`layers.filter.holding`) for the holding feature, whose categories,
+  sensor-model numbers (the held mass among them) and grasp and place programs are the kb's
+  ``[holding]`` table's; ``attempt_success`` is the kb's ``p_grasp`` parameter when there is one
+  and ``[holding]`` does not give it;
 - the fusion (eq. 2) from the kb states' category membership.
 
 It also maps each measurement stream to what it feeds: ``localization`` to the region map,
@@ -47,8 +47,6 @@ log = logging.getLogger(__name__)
 
 #: measurement stream -> kb observation source it delivers (the recognisers)
 STREAMS: Mapping[str, str] = MappingProxyType({"speech": "speech", "activity": "activity"})
-#: kb program -> holding-filter skill (a successful ``pick`` is a grasp)
-SKILL_OF_PROGRAM: Mapping[str, str] = MappingProxyType({"pick": "grasp", "grasp": "grasp", "place": "place"})
 LOCALIZATION = "localization"
 FORCE_TORQUE = "force_torque"
 
@@ -224,18 +222,19 @@ def _hmm(sc: Scenario, name: str, streams: Mapping[str, str], vocabulary: Mappin
                       MappingProxyType(act_of), step_ns)
 
 
-def _holding(sc: Scenario, used: set[str], categories: tuple[str, str]) -> HoldingFeature:
+def _holding(sc: Scenario, used: set[str]) -> HoldingFeature:
     left = [f for f in sc.feature_names if f not in used]
     spec = sc.holding
-    if len(left) != 1 or (spec is not None and spec.feature != left[0]):
-        where = spec.where.path if spec is not None else sc.files.get("features", sc.root)
-        raise FeatureError(where, ("holding",) if spec is not None else ("features",),
+    if spec is None:
+        raise FeatureError(sc.root, ("holding",), f"no [holding] table: the holding filter of feature(s) {left} "
+                           "needs its feature, held and empty categories and cup_mass_kg")
+    if len(left) != 1 or spec.feature != left[0]:
+        raise FeatureError(spec.where.path, ("holding",),
                            f"features {left} are measured by no region map or HMM; expected exactly one "
                            "(the holding feature, measured by the force-torque sensor)"
-                           + (f", the one [holding] names ('{spec.feature}')" if spec is not None else ""))
+                           f", the one [holding] names ('{spec.feature}')")
     f = sc.feature(left[0])
-    if spec is not None:
-        categories = (spec.held, spec.empty)
+    categories = (spec.held, spec.empty)
     for c in categories:
         if c not in f.categories:
             raise FeatureError(sc.files.get("features", sc.root), ("features", f.name),
@@ -247,13 +246,16 @@ def _holding(sc: Scenario, used: set[str], categories: tuple[str, str]) -> Holdi
     kw = {"categories": tuple(categories)}
     if "p_grasp" in sc.params:
         kw["attempt_success"] = float(sc.params["p_grasp"])
-    if spec is not None:
-        kw.update(spec.params)
+    kw.update(spec.params)
     try:
         model = HoldingModel(**kw)
     except HoldingError as e:
         raise spec.where.error(str(e)) from None   # only the kb's numbers can be out of range
-    skill_of = {a.name: SKILL_OF_PROGRAM[a.program] for a in sc.actions if a.program in SKILL_OF_PROGRAM}
+    programs = {a.program for a in sc.actions}
+    for program, kind in spec.attempts.items():
+        if program not in programs:
+            raise spec.where.error(f"'{program}' is the program of no action{suggest(program, programs)}", kind)
+    skill_of = {a.name: spec.attempts[a.program] for a in sc.actions if a.program in spec.attempts}
     return HoldingFeature(f.name, model, np.array([f.index(c) for c in categories], dtype=np.intp),
                           MappingProxyType(skill_of))
 
@@ -331,13 +333,12 @@ def _groups(sc: Scenario, hmms: tuple[HmmFeature, ...], background: Mapping[str,
 
 
 def build(sc: Scenario, vocabulary: Mapping[str, Sequence[str]] | None = None,
-          streams: Mapping[str, str] = STREAMS, holding_categories: tuple[str, str] = ("cup", "none"),
+          streams: Mapping[str, str] = STREAMS,
           background: Mapping[str, str] = MappingProxyType({"speech": "silence"})) -> FeatureFilters:
     """The feature filters of scenario ``sc`` (see the module docstring).
 
     ``vocabulary`` maps a recogniser stream (``speech``, ``activity``) to its labels, checked
     against the kb; ``streams`` maps each recogniser stream to the kb source it delivers;
-    ``holding_categories`` names the (held, empty) categories of the holding feature;
     ``background`` names, per kb source, its "nothing happened" category (for the classic
     POMDP's observation of an action, see :mod:`layers.filter.modes`, and the no-answer label).
     """
@@ -356,7 +357,7 @@ def build(sc: Scenario, vocabulary: Mapping[str, Sequence[str]] | None = None,
         if not any(h.stream == stream for h in hmms):
             raise FeatureError(sc.files.get("hmm", sc.root), ("hmm",),
                                f"no [hmm.NAME] table has source '{streams[stream]}' (for the {stream} stream)")
-    holding = _holding(sc, used, holding_categories)
+    holding = _holding(sc, used)
     groups = _groups(sc, hmms, background)
     factors = (location.feature, holding.feature) + tuple(g.name for g in groups)
     masks = [sc.membership(location.feature).astype(bool), sc.membership(holding.feature).astype(bool)]

@@ -31,7 +31,9 @@ from layers.filter.hmm import ImpossibleMeasurement
 
 log = logging.getLogger(__name__)
 
-SKILLS = ("grasp", "place")
+ATTEMPTS = ("grasp", "place")
+"""The two kinds of attempt whose outcome is evidence: a grasp aims at held, a place at empty.
+Which of a scenario's programs attempt which, the kb says (``[holding]`` ``grasp``, ``place``)."""
 
 
 class HoldingError(ValueError):
@@ -42,7 +44,7 @@ class HoldingError(ValueError):
 class HoldingModel:
     """Parameters of the holding filter (SI units), validated once."""
 
-    cup_mass_kg: float = 0.3
+    cup_mass_kg: float  # the mass of what is held: the scenario's (kb [holding]), no default
     force_sigma_n: float = 0.5
     tare_n: float = 0.0
     gravity_mps2: float = 9.81
@@ -120,8 +122,8 @@ def update_wrench(m: HoldingModel, f: np.ndarray, wrench: np.ndarray) -> np.ndar
 
 def update_skill(m: HoldingModel, f: np.ndarray, skill: str, succeeded: bool) -> np.ndarray:
     """A grasp or place attempt and its reported outcome (see the module docstring)."""
-    if skill not in SKILLS:
-        raise HoldingError(f"holding: skill '{skill}', expected one of {SKILLS}")
+    if skill not in ATTEMPTS:
+        raise HoldingError(f"holding: skill '{skill}', expected one of {ATTEMPTS}")
     held = float(f[0])
     q = m.attempt_success
     if skill == "grasp":

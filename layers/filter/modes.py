@@ -62,11 +62,8 @@ class Mode(Protocol):
 
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> None: ...
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+    def on_labels(self, stream: str, stamp_ns: int, labels: Sequence[str], probs: Sequence[float],
                   heard: bool = True) -> None: ...
-
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
-                    seen: bool = True) -> None: ...
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None: ...
 
@@ -89,13 +86,9 @@ class FpomdpMode:
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> None:
         self.tracker.on_localization(stamp_ns, mean, cov)
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+    def on_labels(self, stream: str, stamp_ns: int, labels: Sequence[str], probs: Sequence[float],
                   heard: bool = True) -> None:
-        self.tracker.on_labels("speech", stamp_ns, utterances, probs, heard)
-
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
-                    seen: bool = True) -> None:
-        self.tracker.on_labels("activity", stamp_ns, activities, probs, seen)
+        self.tracker.on_labels(stream, stamp_ns, labels, probs, heard)
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None:
         self.tracker.on_force_torque(stamp_ns, wrench)
@@ -174,15 +167,14 @@ class PomdpMode:
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> None:
         self._record(LOCALIZATION, stamp_ns, self.tracker.on_localization(stamp_ns, mean, cov))
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
+    def on_labels(self, stream: str, stamp_ns: int, labels: Sequence[str], probs: Sequence[float],
                   heard: bool = True) -> None:
-        self._record("speech", stamp_ns, self.tracker.on_labels("speech", stamp_ns, utterances, probs, heard))
-
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
-                    seen: bool = True) -> None:
-        p = self.tracker.on_labels("activity", stamp_ns, activities, probs, seen)
-        if seen:  # a camera that did not look observed nothing (speech's "heard nothing" is silence)
-            self._record("activity", stamp_ns, p)
+        p = self.tracker.on_labels(stream, stamp_ns, labels, probs, heard)
+        src = self._of_stream.get(stream)
+        # a sensor that detected nothing observed its background category (speech: silence) if its
+        # source has one; otherwise (a camera that did not look) it observed nothing
+        if heard or (src is not None and src.background is not None):
+            self._record(stream, stamp_ns, p)
 
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None:
         self.tracker.on_force_torque(stamp_ns, wrench)  # the classic model has no holding observation

@@ -122,11 +122,11 @@ class FilterNode(Node):
 
     def _on_speech(self, m: Speech) -> None:
         self._input("control/speech", m.stamp_ns,
-                    lambda: self.mode.on_speech(m.stamp_ns, m.utterances, m.probs, m.heard))
+                    lambda: self.mode.on_labels("speech", m.stamp_ns, m.utterances, m.probs, m.heard))
 
     def _on_activity(self, m: Activity) -> None:
         self._input("control/activity", m.stamp_ns,
-                    lambda: self.mode.on_activity(m.stamp_ns, m.activities, m.probs, m.seen))
+                    lambda: self.mode.on_labels("activity", m.stamp_ns, m.activities, m.probs, m.seen))
 
     def _on_force_torque(self, m: ForceTorque) -> None:
         def refuse() -> None:

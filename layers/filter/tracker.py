@@ -268,17 +268,6 @@ class FeatureTracker:
             st.measured = True
             st.pending = 0
 
-    def on_speech(self, stamp_ns: int, utterances: Sequence[str], probs: Sequence[float],
-                  heard: bool = True) -> np.ndarray:
-        """The speech recogniser's n-best list (see :meth:`on_labels`)."""
-        return self.on_labels("speech", stamp_ns, utterances, probs, heard)
-
-    def on_activity(self, stamp_ns: int, activities: Sequence[str], probs: Sequence[float],
-                    seen: bool = True) -> np.ndarray:
-        """The activity recogniser's distribution (see :meth:`on_labels`; ``seen=False``: the
-        camera did not look at the person in this period)."""
-        return self.on_labels("activity", stamp_ns, activities, probs, seen)
-
     def on_force_torque(self, stamp_ns: int, wrench: Sequence[float]) -> None:
         """A wrist wrench ``(fx, fy, fz, tx, ty, tz)`` (N, N m): Bayes' rule on holding."""
         w = np.asarray(wrench, dtype=float)

@@ -427,9 +427,14 @@ HOLDING_NUMBERS = {"cup_mass_kg": (1e-6, math.inf), "force_sigma_n": (1e-9, math
 """``[holding]`` numbers and their ranges (the fields of layers.filter.holding.HoldingModel)."""
 
 
+HOLDING_ATTEMPTS = ("grasp", "place")
+"""``[holding]`` keys listing the programs whose outcome is a grasp / place attempt's (layers.filter.holding.ATTEMPTS)."""
+
+
 def _holding(table: dict, w: Where, features: tuple[Feature, ...]) -> Holding:
-    """``[holding]``: ``feature``, its ``held`` and ``empty`` categories, and sensor-model numbers."""
-    _keys(w, table, ("feature", "held", "empty", "description", *HOLDING_NUMBERS))
+    """``[holding]``: ``feature``, its ``held`` and ``empty`` categories, sensor-model numbers
+    (``cup_mass_kg`` required), and the programs that attempt a ``grasp`` or a ``place``."""
+    _keys(w, table, ("feature", "held", "empty", "description", *HOLDING_NUMBERS, *HOLDING_ATTEMPTS))
     for k in ("feature", "held", "empty"):
         if not isinstance(table.get(k), str):
             raise w.error(f"'{k}' must be a name (a string), got {table.get(k)!r}", k)
@@ -442,9 +447,19 @@ def _holding(table: dict, w: Where, features: tuple[Feature, ...]) -> Holding:
             raise w.error(f"'{table[k]}' is not a category of feature '{f.name}'{suggest(table[k], f.categories)}", k)
     if table["held"] == table["empty"] or len(f.categories) != 2:
         raise w.error(f"held and empty must be the two categories of '{f.name}' ({list(f.categories)})", "empty")
+    if "cup_mass_kg" not in table:
+        raise w.error("'cup_mass_kg' is required: the mass of what is held, in kg", "cup_mass_kg")
     params = {k: _number(Where(w.path, (*w.key, k)), table[k], k, *HOLDING_NUMBERS[k])
               for k in HOLDING_NUMBERS if k in table}
-    return Holding(f.name, table["held"], table["empty"], MappingProxyType(params), w)
+    attempts: dict[str, str] = {}
+    for kind in HOLDING_ATTEMPTS:
+        programs = table.get(kind, [])
+        if not isinstance(programs, list) or not all(isinstance(p, str) for p in programs):
+            raise w.error(f"'{kind}' must be a list of program names, got {programs!r}", kind)
+        for p in programs:
+            if attempts.setdefault(p, kind) != kind:
+                raise w.error(f"program '{p}' is listed under both grasp and place", kind)
+    return Holding(f.name, table["held"], table["empty"], MappingProxyType(params), w, MappingProxyType(attempts))
 
 
 def _hmm_rows(tw: Where, rows: dict, f, S, params, base: np.ndarray) -> np.ndarray:

@@ -96,14 +96,17 @@ class Cell:
 class Holding:
     """The holding feature's filter (``[holding]``): its (held, empty) categories and the numbers
     of :class:`layers.filter.holding.HoldingModel` the kb gives (``params``, same names; SI units,
-    ``slip`` and ``pickup`` per 50 ms filter tick). Fields the kb leaves out keep the filter's
-    defaults."""
+    ``slip`` and ``pickup`` per 50 ms filter tick; ``cup_mass_kg`` is required). Fields the kb
+    leaves out keep the filter's defaults."""
 
     feature: str
     held: str
     empty: str
     params: Mapping[str, float]
     where: Where
+    attempts: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    """Program -> ``grasp`` or ``place``: the programs whose outcome is a grasp or place attempt's
+    (``[holding]`` ``grasp = [...]``, ``place = [...]``)."""
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ import pytest
 from layers import kb
 from layers.filter import features
 from layers.filter.features import FeatureError
-from layers.filter.holding import HoldingModel
+from layers.kb.errors import KbError
 from layers.filter.fusion import fuse
 from layers.filter.region import occupancy
 
@@ -127,11 +127,21 @@ def test_holding_takes_the_kb_sensor_model(ff):
     assert (m.cup_mass_kg, m.force_sigma_n, m.slip, m.reliability) == (0.25, 0.5, 0.001, 0.9)
 
 
-def test_holding_categories_must_be_in_the_kb(scenario):
-    bare = dataclasses.replace(scenario, holding=None)  # without [holding], the caller names them
-    assert features.build(bare).holding.model.cup_mass_kg == HoldingModel().cup_mass_kg
-    with pytest.raises(FeatureError, match="holding category 'held' is not a category of feature 'holding'"):
-        features.build(bare, holding_categories=("held", "none"))
+def test_the_holding_filter_is_the_kbs(scenario, ff):
+    """Its categories, the held mass and which programs grasp or place: kb/waiter/holding.toml."""
+    assert ff.holding.model.categories == ("cup", "none")
+    assert dict(ff.holding.skill_of) == {"pick": "grasp", "place": "place"}
+    with pytest.raises(FeatureError, match=r"no \[holding\] table: the holding filter of feature\(s\) \['holding'\]"):
+        features.build(dataclasses.replace(scenario, holding=None))
+
+
+def test_a_holding_program_no_action_runs_is_an_error(tmp_path):
+    root = _copy_kb(tmp_path)
+    text = (root / "holding.toml").read_text().replace('grasp = ["pick"]', 'grasp = ["pik"]')
+    (root / "holding.toml").write_text(text)
+    with pytest.raises(KbError, match=r"holding.toml:\d+: \[holding.grasp\] 'pik' is the program of no action; "
+                                           r"did you mean 'pick'\?"):
+        features.build(kb.load(root))
 
 
 def test_a_stream_without_an_hmm_is_an_error(scenario):

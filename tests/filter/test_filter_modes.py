@@ -102,8 +102,8 @@ def _run(mode: modes.Mode, ff: features.FeatureFilters, w: dict, step_ticks: int
     for t in range(w["n"]):
         ns = t * TICK
         mode.on_localization(ns, WAIT, COV)
-        mode.on_speech(ns, d.human_acts, w["speech"][t])
-        mode.on_activity(ns, a.human_acts, w["activity"][t])
+        mode.on_labels("speech", ns, d.human_acts, w["speech"][t])
+        mode.on_labels("activity", ns, a.human_acts, w["activity"][t])
         mode.on_force_torque(ns, (0.0, 0.0, float(rng.normal(0.0, 0.15))) + (0.0, 0.0, 0.0))
         if t and t % step_ticks == 0:
             mode.on_executed("ask_want_cup", "succeeded", start, ns)
@@ -172,10 +172,10 @@ def _feed(m, t: int, speech=None, activity=("idle", 1.0), loc=WAIT, ft=0.0) -> N
     if loc is not None:
         m.on_localization(ns, loc, COV)
     if speech is not None:
-        m.on_speech(ns, ("silence", speech[0]), (1.0 - speech[1], speech[1]))
+        m.on_labels("speech", ns, ("silence", speech[0]), (1.0 - speech[1], speech[1]))
     if activity is not None:
         others = [x for x in ("idle", "leave", "wave") if x != activity[0]][:1]
-        m.on_activity(ns, (activity[0], *others), (activity[1], 1.0 - activity[1]))
+        m.on_labels("activity", ns, (activity[0], *others), (activity[1], 1.0 - activity[1]))
     if ft is not None:
         m.on_force_torque(ns, (0.0, 0.0, -ft, 0.0, 0.0, 0.0))
 
@@ -256,7 +256,7 @@ def test_an_answer_is_measured_with_its_question_s_table(ff):
     prompted.on_act(40 * TICK, "verify_a")
     for tr in (prompted, unprompted):
         tr.tick(41 * TICK)
-        tr.on_speech(60 * TICK, ("yes", "no", "silence"), (0.8, 0.15, 0.05))   # 1 s after the question
+        tr.on_labels("speech", 60 * TICK, ("yes", "no", "silence"), (0.8, 0.15, 0.05))   # 1 s after the question
         tr.tick(60 * TICK)
     assert _p(prompted, ff, "dialogue", "cup_a") > 3 * _p(prompted, ff, "dialogue", "cup_b")
     assert _p(unprompted, ff, "dialogue", "cup_a") == pytest.approx(_p(unprompted, ff, "dialogue", "cup_b"), rel=1e-9)
@@ -270,7 +270,7 @@ def test_a_question_nobody_answers_is_evidence_that_nobody_is_there(ff):
     tr.on_act(40 * TICK, "ask")
     t = 41
     for t in range(41, 105):                        # heard nothing for more than 3 s (60 ticks) after it
-        tr.on_speech(t * TICK, ("silence",), (1.0,), heard=False)
+        tr.on_labels("speech", t * TICK, ("silence",), (1.0,), heard=False)
         tr.tick(t * TICK)
     after = _p(tr, ff, "dialogue", "absent")
     assert after > 5 * before
@@ -278,7 +278,7 @@ def test_a_question_nobody_answers_is_evidence_that_nobody_is_there(ff):
     i = ff.factor(g.name)
     then = tr.factors[i].copy()
     for t in range(105, 140):                       # the silence counts once: later reports are no evidence
-        tr.on_speech(t * TICK, ("silence",), (1.0,), heard=False)
+        tr.on_labels("speech", t * TICK, ("silence",), (1.0,), heard=False)
         tr.tick(t * TICK)
     np.testing.assert_allclose(tr.factors[i], then @ np.linalg.matrix_power(g.T[0], 35))
 
@@ -298,13 +298,13 @@ def test_said_b_once_and_pointed_at_b_three_times_the_belief_says_b(ff):
         tr.on_localization(ns, WAIT, COV)
         tr.on_force_torque(ns, (0.0, 0.0, -0.25 * 9.81, 0.0, 0.0, 0.0))
         if t == t0 + 28:
-            tr.on_speech(ns, ("b", "a", "silence"), (0.75, 0.15, 0.1))
+            tr.on_labels("speech", ns, ("b", "a", "silence"), (0.75, 0.15, 0.1))
         else:
-            tr.on_speech(ns, ("silence",), (1.0,), heard=False)
+            tr.on_labels("speech", ns, ("silence",), (1.0,), heard=False)
         if t in (t0 + 20, t0 + 30, t0 + 40):
-            tr.on_activity(ns, ("point_b", "point_a", "idle"), (0.8, 0.1, 0.1))
+            tr.on_labels("activity", ns, ("point_b", "point_a", "idle"), (0.8, 0.1, 0.1))
         else:
-            tr.on_activity(ns, ("idle",), (1.0,), seen=False)
+            tr.on_labels("activity", ns, ("idle",), (1.0,), heard=False)
         tr.tick(ns)
     b = fuse(ff.fusion, tr.factors)
     p_b = sum(p for s, p in zip(ff.fusion.states, b) if s.endswith("cup_for_b"))
@@ -324,7 +324,7 @@ def test_a_cup_put_on_the_table_a_person_wants_serves_them(ff):
         tr.tick(40 * TICK)
         tr.on_act(40 * TICK, "ask_where")
         tr.tick(41 * TICK)
-        tr.on_speech(60 * TICK, ("b", "a", "silence"), (0.8, 0.1, 0.1))
+        tr.on_labels("speech", 60 * TICK, ("b", "a", "silence"), (0.8, 0.1, 0.1))
         tr.tick(60 * TICK)
     p = {c: _p(served, ff, "dialogue", c) for c in ("absent", "no_cup", "cup_a", "cup_b")}
     assert p["cup_b"] > 0.7
@@ -398,10 +398,10 @@ def test_without_diffusion_a_stale_gaussian_is_kept(ff):
 # ---------------------------------------------------------------------------------- rejection
 
 BAD = [
-    ("unknown utterance", lambda m: m.on_speech(0, ("silence", "wnat"), (0.5, 0.5)), r"'wnat'.*did you mean 'want'"),
-    ("unknown activity", lambda m: m.on_activity(0, ("idle", "dance"), (0.5, 0.5)), r"'dance' is not one of the kb's activity labels"),
-    ("not a distribution", lambda m: m.on_speech(0, ("silence", "want"), (0.5, 0.6)), r"sum 1.1"),
-    ("not finite", lambda m: m.on_activity(0, ("idle", "wave"), (float("nan"), 0.5)), r"probabilities"),
+    ("unknown utterance", lambda m: m.on_labels("speech", 0, ("silence", "wnat"), (0.5, 0.5)), r"'wnat'.*did you mean 'want'"),
+    ("unknown activity", lambda m: m.on_labels("activity", 0, ("idle", "dance"), (0.5, 0.5)), r"'dance' is not one of the kb's activity labels"),
+    ("not a distribution", lambda m: m.on_labels("speech", 0, ("silence", "want"), (0.5, 0.6)), r"sum 1.1"),
+    ("not finite", lambda m: m.on_labels("activity", 0, ("idle", "wave"), (float("nan"), 0.5)), r"probabilities"),
     ("not finite", lambda m: m.on_localization(0, (float("nan"), 0.0, 0.0), COV), r"not finite"),
     ("covariance not positive semi-definite",
      lambda m: m.on_localization(0, WAIT, ((0.01, 0.02, 0), (0.02, 0.01, 0), (0, 0, 0.01))), r"covariance"),
@@ -466,8 +466,8 @@ def test_pomdp_step_is_bayes_with_the_joint_observation(ff, model, scenario):
     for t in range(1, 101):
         ns = t * TICK
         m.on_localization(ns, WAIT, COV)
-        m.on_speech(ns, ("silence", "want"), (0.3, 0.7) if t % 10 == 0 else (0.9, 0.1))
-        m.on_activity(ns, ("idle", "leave"), (0.8, 0.2))
+        m.on_labels("speech", ns, ("silence", "want"), (0.3, 0.7) if t % 10 == 0 else (0.9, 0.1))
+        m.on_labels("activity", ns, ("idle", "leave"), (0.8, 0.2))
         np.testing.assert_array_equal(m.tick(ns)[1], b0)  # no decision step yet: unchanged
     m.on_executed("ask_want_cup", "succeeded", TICK, 100 * TICK)
     assert m.last_observation == ("wait", "want", "idle")
@@ -482,7 +482,7 @@ def test_pomdp_sums_out_a_silent_source(ff, model):
     b0 = m.tick(0)[1].copy()
     for t in range(1, 21):
         m.on_localization(t * TICK, WAIT, COV)
-        m.on_speech(t * TICK, ("silence", "no"), (0.2, 0.8))
+        m.on_labels("speech", t * TICK, ("silence", "no"), (0.2, 0.8))
     m.on_executed("ask_want_cup", "succeeded", TICK, 20 * TICK)
     assert m.last_observation == ("wait", "no", None)
     a = model.actions.index("ask_want_cup")
@@ -496,7 +496,7 @@ def test_mdp_publishes_the_most_likely_pomdp_state(ff, model):
     for m in (p, d):
         for t in range(1, 41):
             m.on_localization(t * TICK, (6.3, 4.0, 0.0), COV)  # table B
-            m.on_activity(t * TICK, ("idle", "leave"), (0.1, 0.9))
+            m.on_labels("activity", t * TICK, ("idle", "leave"), (0.1, 0.9))
         m.on_executed("goto_table_b", "succeeded", TICK, 40 * TICK)
     bp, bd = p.tick(41 * TICK)[1], d.tick(41 * TICK)[1]
     k = int(np.argmax(bp))
@@ -557,9 +557,9 @@ def test_any_valid_input_keeps_the_belief_a_distribution(ff, model, events, mode
             if kind == "loc":
                 m.on_localization(now, *arg)
             elif kind == "speech":
-                m.on_speech(now, *arg)
+                m.on_labels("speech", now, *arg)
             elif kind == "activity":
-                m.on_activity(now, *arg)
+                m.on_labels("activity", now, *arg)
             elif kind == "ft":
                 m.on_force_torque(now, arg)
             elif kind == "executed":
@@ -584,8 +584,8 @@ def test_a_report_without_an_utterance_only_keeps_the_stream_alive():
 
     ff = features.build(kb.load(kb.find("waiter")))
     quiet, heard, none = (modes.make("fpomdp", ff) for _ in range(3))
-    quiet.on_speech(0, ("silence", "want"), (0.1, 0.9), heard=False)
-    heard.on_speech(0, ("silence", "want"), (0.1, 0.9), heard=True)
+    quiet.on_labels("speech", 0, ("silence", "want"), (0.1, 0.9), heard=False)
+    heard.on_labels("speech", 0, ("silence", "want"), (0.1, 0.9), heard=True)
     dialogue = [m.tick(0)[0].state["dialogue"] for m in (quiet, heard, none)]
     assert dialogue[0] == dialogue[2]
     assert dialogue[1]["cup_a"] > 2 * dialogue[2]["cup_a"]
@@ -600,10 +600,10 @@ def test_an_activity_report_the_camera_did_not_see_is_no_evidence():
     sc = kb.load(kb.find("waiter"))
     ff = features.build(sc)
     blind, looked, none = (modes.make("fpomdp", ff) for _ in range(3))
-    blind.on_activity(0, ("idle", "leave"), (0.9, 0.1), seen=False)
-    looked.on_activity(0, ("idle", "leave"), (0.9, 0.1), seen=True)
+    blind.on_labels("activity", 0, ("idle", "leave"), (0.9, 0.1), heard=False)
+    looked.on_labels("activity", 0, ("idle", "leave"), (0.9, 0.1), heard=True)
     activity = [m.tick(0)[0].state["activity"] for m in (blind, looked, none)]
     assert activity[0] == activity[2] and activity[1] != activity[2]
     classic = modes.make("pomdp", ff, kb.compile_model(sc)[0])
-    classic.on_activity(0, ("idle", "leave"), (0.9, 0.1), seen=False)
+    classic.on_labels("activity", 0, ("idle", "leave"), (0.9, 0.1), heard=False)
     assert classic.observation(0, 50_000_000)[[s.name for s in ff.sources].index("activity")] is None

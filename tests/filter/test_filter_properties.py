@@ -51,7 +51,7 @@ def test_filters_and_fusion_stay_distributions(seed, steps, sparse):
                    # O strictly positive so that every measurement is possible
                    _stochastic(rng, (M, S), 0, False))
     regions = RegionMap.from_regions({"a": [(-2, 0, -2, 2)], "b": [(0, 2, -2, 0)], "c": [(0, 2, 0, 2)]})
-    hold_model = holding.HoldingModel(slip=float(rng.uniform(0, 0.1)), pickup=float(rng.uniform(1e-6, 0.1)))
+    hold_model = holding.HoldingModel(0.3, slip=float(rng.uniform(0, 0.1)), pickup=float(rng.uniform(1e-6, 0.1)))
     sizes = [len(regions.names), S, 2]
     masks = _partition_states(sizes, rng)
     fu = Fusion(("location", "dialogue", "holding"), (regions.names, dialogue.states, hold_model.categories),
@@ -67,7 +67,7 @@ def test_filters_and_fusion_stay_distributions(seed, steps, sparse):
         h = holding.predict(hold_model, h)
         h = holding.update_wrench(hold_model, h, rng.normal(0, 20, 6))
         if rng.random() < 0.2:
-            h = holding.update_skill(hold_model, h, str(rng.choice(holding.SKILLS)), bool(rng.random() < 0.5))
+            h = holding.update_skill(hold_model, h, str(rng.choice(holding.ATTEMPTS)), bool(rng.random() < 0.5))
         L = rng.normal(0, 1, (3, 3)) * rng.choice([0.0, 1e-3, 1.0], size=3)
         loc = occupancy(regions, rng.normal(0, 2, 3), L @ L.T)
         for p in (f, h, loc):

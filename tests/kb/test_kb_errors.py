@@ -181,4 +181,8 @@ def test_holding_errors_name_the_key(waiter_copy):
     root = waiter_copy("holding.toml", "slip = 0.001", "slipp = 0.001")
     expect(root, "holding.toml", line_of(root, "holding.toml", "slipp ="), "[holding.slipp] unknown key 'slipp'; did you mean 'slip'?; expected one of "
            "['feature', 'held', 'empty', 'description', 'cup_mass_kg', 'force_sigma_n', 'tare_n', 'slip', "
-           "'pickup', 'attempt_success', 'reliability']")
+           "'pickup', 'attempt_success', 'reliability', 'grasp', 'place']")
+    root = waiter_copy("holding.toml", "cup_mass_kg = 0.25", "")
+    expect(root, "holding.toml", line_of(root, "holding.toml", "[holding]"), "[holding.cup_mass_kg] 'cup_mass_kg' is required: the mass of what is held, in kg")
+    root = waiter_copy("holding.toml", 'place = ["place"]', 'place = ["pick"]')
+    expect(root, "holding.toml", line_of(root, "holding.toml", 'place = ["pick"]'), "[holding.place] program 'pick' is listed under both grasp and place")
