@@ -234,7 +234,7 @@ def cmd_evaluate(args: argparse.Namespace) -> int:
         raise CliError(f"{args.policy}: no such file")
     policy = policy_file.load_any(args.policy)
     policy.check(model.n_states, model.n_actions)
-    rule = solvers.execution_policy(policy)
+    rule = solvers.execution_policy(policy)  # type: ignore[arg-type]  # a hierarchical one passes through (typed flat in pomdp/solvers.py)
     t0 = time.perf_counter()
     ev = simulate.evaluate(model, rule, runs=args.runs, horizon=args.horizon, rng=np.random.default_rng(args.seed))
     elapsed = time.perf_counter() - t0

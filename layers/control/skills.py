@@ -178,13 +178,13 @@ class Skill(Protocol):
 
 def check_params(skill: str, specs: Iterable[Param], params: Mapping[str, Any]) -> dict[str, Any]:
     """Return ``params`` with defaults filled in, or raise :class:`SkillError` naming the problem."""
-    specs = {p.name: p for p in specs}
+    by_name = {p.name: p for p in specs}
     for key in params:
-        if key not in specs:
-            raise SkillError(f"skill {skill}: unknown parameter '{key}'{suggest(key, specs)}; "
-                             f"expected one of {sorted(specs)}")
+        if key not in by_name:
+            raise SkillError(f"skill {skill}: unknown parameter '{key}'{suggest(key, by_name)}; "
+                             f"expected one of {sorted(by_name)}")
     out: dict[str, Any] = {}
-    for name, spec in specs.items():
+    for name, spec in by_name.items():
         if name not in params:
             if spec.default is None:
                 raise SkillError(f"skill {skill}: parameter '{name}' is required ({spec.kind.__name__})")

@@ -149,16 +149,16 @@ def cmd_inject(args: argparse.Namespace) -> int:
         zenoh_bus.wait_for(lambda: len(effects) > n_before, 1.0)
         time.sleep(0.3)   # the other processes' reports
     ids = {f.fault_id for f in faults}
-    final = [e for e in effects if not e.active and e.params.get("id") in ids]
+    final = [ev for ev in effects if not ev.active and ev.params.get("id") in ids]
     summary = {"target": args.target, "start_ns": start, "end_ns": lifted_at,
                "faults": [dict(kind=f.kind, **f.params()) for f in faults],
-               "effects": [dict(kind=e.kind, **e.params) for e in final]}
+               "effects": [dict(kind=ev.kind, **ev.params) for ev in final]}
     if args.json:
         print(json.dumps(summary))
     else:
-        for e in final:
-            print(f"  {e.params.get('process')}: {e.kind} touched {e.params.get('affected')} payloads "
-                  f"({e.params.get('keys') or 'none'})")
+        for ev in final:
+            print(f"  {ev.params.get('process')}: {ev.kind} touched {ev.params.get('affected')} payloads "
+                  f"({ev.params.get('keys') or 'none'})")
         if not final:
             print("  no process published on the target while the faults were active")
     return 0

@@ -55,7 +55,7 @@ import math
 import re
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -219,7 +219,7 @@ def _fault(e: object, i: int, seed: int, path: Path | None) -> Fault:
         except ValueError as err:
             raise PlanError(path, where + (k,), str(err)) from None
 
-    kw: dict[str, object] = {"at_ns": duration("at")}
+    kw: dict[str, Any] = {"at_ns": duration("at")}
     if "for" in e:
         kw["for_ns"] = duration("for")
         if kw["for_ns"] == 0:
@@ -260,7 +260,7 @@ def _random_section(r: object, seed: int, path: Path | None, end_ns: int | None,
         raise PlanError(path, where, "a [random] plan needs the run's length (launch --minutes)")
     try:
         every = parse_duration(r["every"], "every")
-        start = parse_duration(r.get("start", r["every"]), "start")
+        start = parse_duration(r["start"] if "start" in r else r["every"], "start")
     except ValueError as err:
         raise PlanError(path, where, str(err)) from None
     if every <= 0:
@@ -293,7 +293,7 @@ def random_faults(rng: np.random.Generator, start_ns: int, end_ns: int, every_ns
         pool = processes if process_target else targets
         target = pool[int(rng.integers(len(pool)))]
         length = int(min(rng.uniform(2.0, 10.0) * 1e9, max(1.0, (every_ns - 1e9)), max(1.0, end_ns - t)))
-        kw: dict[str, object] = {} if kind == "kill" else {"for_ns": length}
+        kw: dict[str, Any] = {} if kind == "kill" else {"for_ns": length}
         if kind in PROBABILITY_KINDS:
             kw["p"] = round(float(rng.uniform(0.1, 0.5)), 3)
         if kind == "delay":

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import Callable, Mapping
 
 from layers.faults.plan import Fault, Plan, Timeline
-from layers.runtime.launch import next_recording
+from layers.runtime.launch import Child, next_recording
 from layers.transport.fault_injector import inject_key
 from layers.transport.messages import FaultEvent
 
@@ -48,7 +48,7 @@ class _Down:
 class FaultRunner:
     """Carries out ``plan`` on ``children`` (launch's :class:`~layers.runtime.launch.Child` by name)."""
 
-    def __init__(self, plan: Plan, bus, children: Mapping[str, object], names: set[str], primary: str,
+    def __init__(self, plan: Plan, bus, children: Mapping[str, Child], names: set[str], primary: str,
                  report: Callable[[str], None] = lambda text: None) -> None:
         self.plan = plan
         self.bus = bus
@@ -89,9 +89,10 @@ class FaultRunner:
 
     def _take(self, f: Fault, now: int) -> None:
         child = self.children[f.target]
-        if not child.running:
+        popen = child.popen
+        if not child.running or popen is None:
             return
-        pid = child.popen.pid
+        pid = popen.pid
         wall = f.target == self.primary   # the clock stops with the simulator: count in wall seconds
         length = f.down_ns if f.kind == "kill" else (f.for_ns or 0)
         until_ns = None if wall else now + length
@@ -99,8 +100,8 @@ class FaultRunner:
         self._event(f, now, True, pid=pid)
         if f.kind == "kill":
             child.signal_group(signal.SIGKILL)
-            child.popen.wait()
-            child.exit_codes.append(child.popen.returncode)
+            popen.wait()
+            child.exit_codes.append(popen.returncode)
             child.popen = None
         else:
             child.signal_group(signal.SIGSTOP)

@@ -28,7 +28,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -243,7 +243,7 @@ def _holding(sc: Scenario, used: set[str]) -> HoldingFeature:
     if len(f.categories) != 2:
         raise FeatureError(sc.files.get("features", sc.root), ("features", f.name),
                            f"the holding filter has two categories {list(categories)}, the kb {list(f.categories)}")
-    kw = {"categories": tuple(categories)}
+    kw: dict[str, Any] = {"categories": tuple(categories)}
     if "p_grasp" in sc.params:
         kw["attempt_success"] = float(sc.params["p_grasp"])
     kw.update(spec.params)
@@ -288,7 +288,7 @@ def _allowed(sc: Scenario, features: tuple[str, ...]):
     out = excluded_grid(sc.features, sc.excluded)
     axes = [sc.feature_index(f) for f in features]
     other = tuple(i for i in range(out.ndim) if i not in axes)
-    covered = (~out).any(axis=other) if other else ~out
+    covered: np.ndarray = np.asarray((~out).any(axis=other)) if other else ~out
     covered = np.moveaxis(covered, np.argsort(np.argsort(axes)), range(len(axes))) if len(axes) > 1 else covered
 
     def allowed(cats: dict[str, str]) -> bool:

@@ -191,7 +191,7 @@ def build(name: str, tables: Sequence[FeatureTables], allowed: Callable[[dict[st
                     T[ui, j, index[k]] += p1 * wk
     sums = T.sum(axis=2)
     if np.abs(sums - 1.0).max() > 1e-6:
-        ui, j = np.unravel_index(int(np.argmax(np.abs(sums - 1.0))), sums.shape)
+        ui, j = map(int, np.unravel_index(int(np.argmax(np.abs(sums - 1.0))), sums.shape))
         raise HmmError(f"{name} HMM: the first feature's table leaves joint state {combos[j]} under act "
                        f"'{acts[ui]}' for combinations the coverage excludes (row sums to {sums[ui, j]:.6g})")
     channels = {}

@@ -205,8 +205,9 @@ class PomdpMode:
         obs = self.observation(start_ns, end_ns)
         self.last_observation = tuple(None if o is None else s.categories[o] for s, o in zip(self.sources, obs))
         try:
-            if all(o is not None for o in obs):
-                self.b = pomdp_belief.update(self.model, self.b, a, int(np.ravel_multi_index(obs, self.sizes)))
+            known = [o for o in obs if o is not None]
+            if len(known) == len(obs):
+                self.b = pomdp_belief.update(self.model, self.b, a, int(np.ravel_multi_index(known, self.sizes)))
             else:
                 self.b = self._update_partial(a, obs)
         except ImpossibleObservation as e:

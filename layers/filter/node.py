@@ -30,6 +30,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+from typing import Any, Callable
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +46,7 @@ from layers.transport.bus import Bus, Handle
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, SkillGoal, SkillStatus, Speech,
 )
-from layers.transport.node import Node
+from layers.transport.node import Node, started
 
 log = logging.getLogger(__name__)
 
@@ -68,7 +69,7 @@ class FilterNode(Node):
     # -- wiring -------------------------------------------------------------------------------
     def start(self, bus: Bus) -> None:
         self.bus = bus
-        subs = (
+        subs: tuple[tuple[str, type[Any], Callable[[Any], None]], ...] = (
             ("control/localization", Localization, self._on_localization),
             ("control/speech", Speech, self._on_speech),
             ("control/activity", Activity, self._on_activity),
@@ -78,8 +79,7 @@ class FilterNode(Node):
         )
         for source in self.acts:
             goal, status = _act_keys(source.skill)
-            subs += ((goal, SkillGoal, lambda m, k=goal, a=source: self._input(k, m.stamp_ns, lambda: self._on_goal(m, a))),
-                     (status, SkillStatus, lambda m, k=status: self._input(k, m.stamp_ns, lambda: self._on_skill(m))))
+            subs += ((goal, SkillGoal, self._goal_input(goal, source)), (status, SkillStatus, self._status_input(status)))
         for key, kind, callback in subs:
             self._handles.append(bus.subscribe(key, kind, callback))
         log.info("filter (%s) started on namespace '%s'", self.mode.name, bus.namespace)
@@ -94,7 +94,7 @@ class FilterNode(Node):
         try:
             apply()
         except Rejected as e:
-            self.bus.diagnostics.count_rejected(key, e.reason, str(e))
+            started(self.bus, self.name).diagnostics.count_rejected(key, e.reason, str(e))
             log.warning("rejected on '%s': %s", key, e)
 
     # -- callbacks ----------------------------------------------------------------------------
@@ -106,7 +106,7 @@ class FilterNode(Node):
             # one report per tick and sensor, in order: another one as old is a duplicate (or came
             # out of order) and would count its evidence twice
             e = Rejected("duplicate or out of order", f"stamped {stamp_ns}, not after {self.schedule.latest[key]}")
-            self.bus.diagnostics.count_rejected(key, e.reason, str(e))
+            started(self.bus, self.name).diagnostics.count_rejected(key, e.reason, str(e))
             return
         self._run(self.schedule.add(key, stamp_ns, apply))
 
@@ -139,6 +139,12 @@ class FilterNode(Node):
         self._input("control/force_torque", m.stamp_ns,
                     lambda: self.mode.on_force_torque(m.stamp_ns, (*m.force_n, *m.torque_nm)))
 
+    def _goal_input(self, key: str, source: ActSource) -> Callable[[SkillGoal], None]:
+        return lambda m: self._input(key, m.stamp_ns, lambda: self._on_goal(m, source))
+
+    def _status_input(self, key: str) -> Callable[[SkillStatus], None]:
+        return lambda m: self._input(key, m.stamp_ns, lambda: self._on_skill(m))
+
     def _on_goal(self, m: SkillGoal, source: ActSource) -> None:
         """A goal of an act skill: remember what it will say or do (done when it succeeds)."""
         if m.cancel:
@@ -165,7 +171,7 @@ class FilterNode(Node):
         if last is not None and m.stamp_ns <= last:
             if m.stamp_ns < last:  # an equal stamp is the latched clock seen again
                 e = Rejected("clock went backwards", f"{m.stamp_ns} < {last}")
-                self.bus.diagnostics.count_rejected("clock", e.reason, str(e))
+                started(self.bus, self.name).diagnostics.count_rejected("clock", e.reason, str(e))
                 log.warning("rejected on 'clock': %s", e)
             return
         self._run(self.schedule.clock(m.stamp_ns))
@@ -175,11 +181,12 @@ class FilterNode(Node):
         if report.stale != self.stale:
             log.warning("stale features at %d ns: %s", now_ns, list(report.stale) or "none")
             self.stale = report.stale
-        self.bus.publish("filter/features", Features(stamp_ns=now_ns, features=report.state.to_dict(),
-                                                      stale=tuple(report.stale)))
+        bus = started(self.bus, self.name)
+        bus.publish("filter/features", Features(stamp_ns=now_ns, features=report.state.to_dict(),
+                                                stale=tuple(report.stale)))
         b = np.asarray(b, dtype=float)
-        self.bus.publish("filter/belief", Belief(stamp_ns=now_ns, states=self.mode.tracker.ff.fusion.states,
-                                                 probs=tuple(float(v) for v in b / b.sum())))
+        bus.publish("filter/belief", Belief(stamp_ns=now_ns, states=self.mode.tracker.ff.fusion.states,
+                                            probs=tuple(float(v) for v in b / b.sum())))
         self.ticks += 1
 
 

@@ -197,14 +197,13 @@ class FeatureTracker:
     # -- measurements -------------------------------------------------------------------------
     def on_localization(self, stamp_ns: int, mean: Sequence[float], cov: Sequence[Sequence[float]]) -> np.ndarray:
         """A pose Gaussian ``(x, y, yaw)``, 3x3 covariance; returns the location distribution."""
-        mean = np.asarray(mean, dtype=float)
-        cov = np.asarray(cov, dtype=float)
-        if not (np.isfinite(mean).all() and np.isfinite(cov).all()):
-            raise Rejected("not finite", f"mean {mean.tolist()} or covariance is not finite")
-        if cov.shape == (3, 3) and np.linalg.eigvalsh(0.5 * (cov + cov.T)).min() < -1e-9 * max(1.0, np.abs(cov).max()):
-            raise Rejected("covariance not positive semi-definite", f"covariance {cov.tolist()}")
+        mu, sigma = np.asarray(mean, dtype=float), np.asarray(cov, dtype=float)
+        if not (np.isfinite(mu).all() and np.isfinite(sigma).all()):
+            raise Rejected("not finite", f"mean {mu.tolist()} or covariance is not finite")
+        if sigma.shape == (3, 3) and np.linalg.eigvalsh(0.5 * (sigma + sigma.T)).min() < -1e-9 * max(1.0, np.abs(sigma).max()):
+            raise Rejected("covariance not positive semi-definite", f"covariance {sigma.tolist()}")
         try:
-            p = self._location_probs(mean, cov)
+            p = self._location_probs(mu, sigma)
         except CovarianceError as e:
             raise Rejected("bad covariance", str(e)) from None
         except ImpossibleMeasurement as e:
@@ -212,7 +211,7 @@ class FeatureTracker:
         factors = list(self.factors)
         factors[self._loc] = p
         self._commit(factors, LOCALIZATION, stamp_ns)
-        self._gaussian = (mean, cov, stamp_ns)
+        self._gaussian = (mu, sigma, stamp_ns)
         self._gaussian_probs = p
         return p
 
@@ -362,7 +361,7 @@ class FeatureTracker:
                 except ImpossibleMeasurement:
                     pass  # keep the last location distribution
             else:
-                factors[self._loc] = self._gaussian_probs
+                factors[self._loc] = self._gaussian_probs  # type: ignore[assignment]  # set with _gaussian
         try:
             fuse(self.ff.fusion, factors)
             self.factors = factors

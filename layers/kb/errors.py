@@ -112,13 +112,13 @@ def _index(path: str, mtime: float) -> tuple[tuple[Key, int], ...]:
             continue
         key = _KEY.match(line)
         if key:
-            path = (*table, *_split_dotted(key.group(1)))
-            out.append((path, n))
+            at: Key = (*table, *_split_dotted(key.group(1)))
+            out.append((at, n))
             rest = line[key.end():]
             if rest.count('"""') % 2 == 1 or rest.count("'''") % 2 == 1:
                 in_multiline = True
             elif rest.strip().startswith("[") and _depth(rest) > 0:
-                array, element, depth = path, 0, _depth(rest)
+                array, element, depth = at, 0, _depth(rest)
     return tuple(out)
 
 

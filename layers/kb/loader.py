@@ -42,7 +42,7 @@ import re
 import tomllib
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -174,7 +174,7 @@ def load(root: Path | str) -> Scenario:
     if "hierarchy" in sections:
         value, path = sections["hierarchy"]
         hierarchy = parse_hierarchy(value, Where(path, ("hierarchy",)), [a.name for a in actions], _solver_names())
-    reserved = {}
+    reserved: dict[str, Any] = {}
     for k, (v, p) in sections.items():
         if k not in KNOWN or k in RESERVED:
             if k not in RESERVED:

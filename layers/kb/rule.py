@@ -140,7 +140,7 @@ def load_rules(
         acts = pattern.actions(spec.get("action", "*"), anames, w, ("action",))
         origin_key = "from" if matrix == "T" else "state"
         origin = pattern.states(spec.get(origin_key, "*"), features, states, w, (origin_key,))
-        target: dict[str, object] = {}
+        target: dict[str, frozenset[str] | str] = {}
         space: tuple[str, ...] = ()
         if matrix == "T":
             fs = spec.get("features")
@@ -199,7 +199,7 @@ def load_rules(
                 raise w.error(f"operation '{op}' needs a [navigation] graph", "op")
             if space != (navigation.feature,):
                 raise w.error(f"operation '{op}' needs features = ['{navigation.feature}'] (the navigation feature)", "features")
-        if op == "reach":
+        if op == "reach" and navigation is not None:
             phi = spec.get("phi", {"k": 0.0})
             if not isinstance(phi, dict) or set(phi) - {"k", "power"}:
                 raise w.error("expected phi = {k = number, power = number}", "phi")

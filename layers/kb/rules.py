@@ -224,6 +224,8 @@ class _Compiler:
 
     def _reach(self, r: Rule, a: str, arr: np.ndarray, rows: np.ndarray) -> int:
         nav = self.sc.navigation
+        if nav is None:  # the loader refuses a reach rule without a graph
+            raise r.where.error("operation 'reach' needs a [navigation] graph", "op")
         f = self.sc.feature(nav.feature)
         goal = r.params["goals"][a]
         entries = 0
@@ -258,8 +260,8 @@ class _Compiler:
     def check_factors(self) -> None:
         for a in self.sc.action_names:
             for label, table in (("T", self.T[a]), ("O", self.Z[a])):
-                for space, arr in table.items():
-                    space = space if label == "T" else (space,)
+                for key, arr in table.items():
+                    space = key if label == "T" else (key,)
                     sums = arr.sum(axis=1)
                     bad = np.flatnonzero((np.abs(sums - 1.0) > TOLERANCE) | np.any(arr < -1e-12, axis=1))
                     if bad.size:
@@ -296,7 +298,7 @@ class _Compiler:
                                list(range(len(axes))), axes)
             grid = grid * full
         grid = grid * excluded_grid(self.sc.features, self.sc.excluded)
-        atom = np.unravel_index(int(np.argmax(grid)), grid.shape)
+        atom = tuple(int(i) for i in np.unravel_index(int(np.argmax(grid)), grid.shape))
         text = ", ".join(self.sc.rules[i].label() for i in rules) or "no rule"
         return (f"T row for action '{a}', state '{self.snames[s]}' sums to {total:.9g}, expected 1: "
                 f"{1 - total:.3g} goes to combinations no state covers (most: {atom_text(self.sc.features, atom)}) "

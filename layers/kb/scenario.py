@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -236,7 +236,7 @@ class Rule:
     origin: tuple[str, ...]
     target: Mapping[str, frozenset[str] | str]
     space: tuple[str, ...]
-    params: Mapping[str, object]
+    params: Mapping[str, Any]  # the operation's numbers and tables, by op (layers/kb/rule.py)
     where: Where
 
     def label(self) -> str:

@@ -120,7 +120,7 @@ class Controller:
 
     def decide_array(self, b: np.ndarray) -> Choice:
         """The choice for a checked belief array (S,) in the model's state order."""
-        if self.kind == "hierarchical":
+        if self._H is not None:  # kind 'hierarchical'
             a, path, value = self._H.decide(b)
             return Choice(a, self.actions[a], value, path)
         if self.kind == "alpha":

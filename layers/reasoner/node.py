@@ -236,6 +236,9 @@ def build(scenario: str | Path, controller: str, *, solver: str | None = None, t
                                         kb_policy=kb_policy, **kwargs)
     improver = None
     if improve:
+        if not isinstance(loaded.policy, AlphaPolicy):
+            raise ControllerError(f"--improve: the policy from {loaded.path} is hierarchical; only a flat "
+                                  "policy is improved in the background")
         cache_file = policy_store.cache_path(policy_store.cache_dir(cache), loaded.fingerprint, solver)
         improver = Improver(model, solver, time_limit_s or 1.0, loaded.policy, fingerprint=loaded.fingerprint,
                             cache_file=cache_file, **({} if solve is None else {"solve": solve}))

@@ -90,7 +90,7 @@ def cache_path(directory: str | os.PathLike, model_fingerprint: str, solver: str
     return Path(directory) / f"{model_fingerprint[:16]}-{solver}.npz"
 
 
-def save(policy: AlphaPolicy, path: str | os.PathLike, model: Pomdp, solver: str,
+def save(policy: AlphaPolicy | HierarchicalPolicy, path: str | os.PathLike, model: Pomdp, solver: str,
          model_fingerprint: str | None = None) -> Path:
     """Write ``policy`` for ``model`` to ``path`` (atomically), its meta recording the model's
     fingerprint and the solver; creates the directory. Returns the path."""
@@ -116,7 +116,7 @@ def save(policy: AlphaPolicy, path: str | os.PathLike, model: Pomdp, solver: str
 
 
 def load_checked(path: str | os.PathLike, model: Pomdp, model_fingerprint: str, *,
-                 require_fingerprint: bool) -> AlphaPolicy:
+                 require_fingerprint: bool) -> AlphaPolicy | HierarchicalPolicy:
     """Read ``path`` and check it is ``model``'s policy, else :class:`PolicyMismatch`.
 
     Names and sizes are checked by :func:`policy_file.load`; the fingerprint, when the file
@@ -188,14 +188,15 @@ def hierarchical_solve(root: str | os.PathLike) -> Callable[[Pomdp, str, solvers
     (its ``[hierarchy]`` table) bottom-up, each subtask for at most the time limit."""
     from layers import kb
 
-    sc = kb.load(root)
-    if sc.hierarchy is None:
+    sc = kb.load(Path(root))
+    hierarchy = sc.hierarchy
+    if hierarchy is None:
         raise PolicyMismatch(Path(root), "the scenario has no [hierarchy] table, which the hpomdp controller needs "
                              "(add one: hierarchy.toml)")
 
     def solve(model: Pomdp, _solver: str, limits: solvers.Limits) -> solvers.Solved:
-        p = hpomdp.solve(model, sc.hierarchy, hpomdp.Settings(time_limit_s=limits.time_limit_s))
-        return solvers.Solved(p, None, None)
+        p = hpomdp.solve(model, hierarchy, hpomdp.Settings(time_limit_s=limits.time_limit_s))
+        return solvers.Solved(p, None, None)  # type: ignore[arg-type]  # Solved.policy is typed flat (pomdp/solvers.py)
 
     return solve
 
@@ -205,7 +206,7 @@ def ship(root: str | os.PathLike, solver: str, time_limit_s: float | None) -> Lo
     the policy the reasoner uses when its fingerprint is the model's."""
     from layers import kb
 
-    model, _ = kb.compile_model(kb.load(root))
+    model, _ = kb.compile_model(kb.load(Path(root)))
     solved = solvers.solve(model, solver, solvers.Limits(time_limit_s=time_limit_s))
     meta = {**solved.policy.meta, "lower": solved.lower, "upper": solved.upper}
     policy = AlphaPolicy(solved.policy.vectors, solved.policy.actions, meta)

@@ -39,7 +39,7 @@ import json
 import logging
 from collections import defaultdict
 from dataclasses import dataclass, field
-from typing import Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
@@ -57,7 +57,7 @@ FILTER_INPUTS = ("clock", "control/localization", "control/speech", "control/act
 """What the filter node subscribes to (layers/filter/node.py; of the skills, the one whose goals
 say the robot's utterances)."""
 
-FILTER_OUTPUTS = {"filter/features": Features, "filter/belief": Belief}
+FILTER_OUTPUTS: dict[str, type[Features] | type[Belief]] = {"filter/features": Features, "filter/belief": Belief}
 DECISION = "reasoner/decision"
 
 Row = tuple[int, str, bytes]
@@ -131,13 +131,17 @@ def stamp_order(rows: Iterable[Row]) -> list[Row]:
     return [k[3] for k in keyed]
 
 
+def _collect(out: list[tuple[str, Message]], kind: type[Message]) -> Callable[[str, bytes], None]:
+    return lambda key, data: out.append((key, codec.decode(data, kind)))
+
+
 def recompute_filter(rows: Iterable[Row], node: Node, namespace: str) -> list[tuple[str, Message]]:
     """Feed the filter's inputs among ``rows`` (in :func:`stamp_order`) to ``node`` on a fresh
     MemoryBus; return what it publishes on ``filter/features`` and ``filter/belief``, in order."""
     bus = MemoryBus(namespace, "check", strict=False)
     out: list[tuple[str, Message]] = []
     for key, kind in FILTER_OUTPUTS.items():
-        bus.subscribe_raw(key, lambda k, data, kind=kind: out.append((k, codec.decode(data, kind))))
+        bus.subscribe_raw(key, _collect(out, kind))
     peer = bus.peer(getattr(node, "name", "filter"))
     node.start(peer)
     try:
@@ -194,9 +198,10 @@ def compare_filter(rows: Sequence[Row], recomputed: Sequence[tuple[str, Message]
         new[(key, msg.stamp_ns)].append(msg)
     used: dict[tuple[str, int], int] = defaultdict(int)
     last: dict[str, int] = {}
-    diffs = {"filter/features": _features_diff, "filter/belief": _belief_diff}
+    diffs: dict[str, Callable[[Any, Any], tuple[str | None, float]]] = {
+        "filter/features": _features_diff, "filter/belief": _belief_diff}
     for _, key, data in _selected(rows, tuple(FILTER_OUTPUTS)):
-        rec = codec.decode(data, FILTER_OUTPUTS[key])
+        rec: Features | Belief = codec.decode(data, FILTER_OUTPUTS[key])
         slot = (key, rec.stamp_ns)
         k = used[slot]
         used[slot] += 1

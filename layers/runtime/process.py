@@ -31,6 +31,7 @@ import signal
 import sys
 import threading
 import time
+from typing import Any
 
 from layers.transport import zenoh_bus
 from layers.transport.bus import Bus, publish_diagnostics
@@ -159,7 +160,7 @@ class Signals:
         self.stop = stop
         self.restore = restore
         self.deadline_s = deadline_s
-        self._old: dict[int, object] = {}
+        self._old: dict[int, Any] = {}
         self._deadline: threading.Timer | None = None
 
     def _handler(self, signum: int, _frame) -> None:

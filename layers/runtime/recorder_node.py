@@ -148,15 +148,16 @@ class RecorderNode(Node):
     def _part_path(self, i: int) -> Path:
         return self.path if i == 0 else self.path.with_name(f"{self.path.stem}-{i:03d}{self.path.suffix}")
 
-    def _open_part(self, namespace: str) -> None:
+    def _open_part(self, namespace: str) -> Recorder:
         if self._recorder is not None:
             self._close_part()
         path = self._part_path(len(self.parts))
-        self._recorder = Recorder(path, namespace, run=self.run_info)
+        rec = self._recorder = Recorder(path, namespace, run=self.run_info)
         self._part_drops: dict[str, int] = {}
         self.parts.append(path)
         self._part_clock0, self._part_wall0 = self._clock_ns, time.monotonic()
         log.info("recording to %s", path)
+        return rec
 
     def _close_part(self) -> None:
         rec, self._recorder = self._recorder, None
@@ -165,9 +166,9 @@ class RecorderNode(Node):
             log.info("closed %s: %d messages", rec.path, rec.written)
 
     def _write(self, key: str, data: bytes) -> None:
-        if self._recorder is None:  # split: the next part begins with its first message
-            self._open_part(self._namespace)
         rec = self._recorder
+        if rec is None:  # split: the next part begins with its first message
+            rec = self._open_part(self._namespace)
         if rec.write(key, data):
             self.written += 1
             if key == "clock":
@@ -186,8 +187,8 @@ class RecorderNode(Node):
         if self.split_size_bytes is not None and size >= self.split_size_bytes:
             return True
         if self.split_duration_ns is not None:
-            if self._part_clock0 is not None:
-                return self._clock_ns - self._part_clock0 >= self.split_duration_ns
+            if self._part_clock0 is not None:  # then a clock has been seen
+                return (self._clock_ns or 0) - self._part_clock0 >= self.split_duration_ns
             return (time.monotonic() - self._part_wall0) * 1e9 >= self.split_duration_ns
         return False
 
@@ -199,7 +200,7 @@ class RecorderNode(Node):
         self._handles = [bus.queryable("recorder/control", Control, self._on_control)]
         self._handles += [bus.subscribe_raw(pattern, self._on_payload) for pattern in self.include]
         self._halt = threading.Event()
-        self._thread = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
+        self._thread: threading.Thread | None = threading.Thread(target=self._write_loop, name="recorder-writer", daemon=True)
         self._thread.start()
 
     def _write_loop(self) -> None:
@@ -222,9 +223,10 @@ class RecorderNode(Node):
         for handle in reversed(getattr(self, "_handles", [])):
             handle.close()
         self._handles = []
-        if getattr(self, "_thread", None) is not None:
+        thread = getattr(self, "_thread", None)
+        if thread is not None:
             self._halt.set()
-            self._thread.join()
+            thread.join()
             self._thread = None
         self._drain(None)
         self._close_part()

@@ -27,6 +27,7 @@ from layers.runtime.vocabulary import parse_rate
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus
 from layers.transport.messages import Clock, Control, ControlState
+from layers.transport.node import Node
 from layers.transport.recording import read_recording
 
 log = logging.getLogger(__name__)
@@ -42,7 +43,7 @@ def parse_remap(text: str) -> tuple[str, str]:
     return source, target
 
 
-class ReplayNode:
+class ReplayNode(Node):
     """Publishes the selected messages of ``path`` on the bus it runs on."""
 
     name = "replay"

@@ -161,7 +161,7 @@ def _tokens(text: str) -> list[tuple[str, str, int]]:
         m = _TOKEN.match(text, pos)
         if m is None:
             raise ConditionError(text, f"unexpected character '{text[pos]}'", pos)
-        kind = m.lastgroup
+        kind = m.lastgroup or ""  # every alternative of _TOKEN is a named group
         value = m.group(kind)
         out.append((kind, value, m.start(kind)))
         pos = m.end()

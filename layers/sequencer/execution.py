@@ -197,13 +197,13 @@ class Execution:
             params = {k: bind(v, r.args) for k, v in spec.params.items()}
             self._cmds.append(StartGoal(r.goal_id, spec.skill, params, r.path))
         elif isinstance(spec, Select):
-            self._choose(r)
+            self._choose(r, spec)
         elif isinstance(spec, Retry):
             r.attempt = 1
         elif isinstance(spec, (Timeout, Wait)):
             r.deadline_ns = self._now + spec.duration_ns
         elif isinstance(spec, Expand):
-            self._expand(r)
+            self._expand(r, spec)
         elif isinstance(spec, Check):
             try:
                 ok = evaluate(spec.condition, self._ctx, self._results)
@@ -217,8 +217,8 @@ class Execution:
         else:
             r.index = 0
 
-    def _choose(self, r: _Run) -> None:
-        for i, b in enumerate(r.spec.branches):
+    def _choose(self, r: _Run, spec: Select) -> None:
+        for i, b in enumerate(spec.branches):
             try:
                 if b.condition is None or evaluate(b.condition, self._ctx, self._results):
                     r.index = i
@@ -226,11 +226,10 @@ class Execution:
             except EvalError as exc:
                 self._set(r, State.FAILED, f"{r.path}: {exc}")
                 return
-        texts = ", ".join(f"'{b.condition.text}'" for b in r.spec.branches)
+        texts = ", ".join(f"'{b.condition.text}'" for b in spec.branches if b.condition is not None)
         self._set(r, State.FAILED, f"{r.path}: no condition held ({texts})")
 
-    def _expand(self, r: _Run) -> None:
-        spec = r.spec
+    def _expand(self, r: _Run, spec: Expand) -> None:
         prog = self.programs.get(spec.program)
         if prog is None:
             self._set(r, State.FAILED, f"{r.path}: unknown program '{spec.program}'")
@@ -249,17 +248,18 @@ class Execution:
             self._tail = (r.frame, prog, args)  # carried out by the frame, see _replace
             return
         if r.depth + 1 > self.max_depth:
-            chain, f = [r.program], r.frame
+            programs, f = [r.program], r.frame
             while f is not None:
-                chain.append(f.program)
+                programs.append(f.program)
                 f = f.frame
-            chain = " -> ".join([*reversed(chain), prog.name])
+            chain = " -> ".join([*reversed(programs), prog.name])
             self._set(r, State.FAILED, f"{r.path}: expansion depth exceeds the bound {self.max_depth} ({chain})")
             return
         r.kids = [_Run(prog.root, f"{r.path}/{prog.name}/{prog.root.name}", prog.name, args, r.depth + 1, r)]
 
     def _replace(self, frame: _Run | None) -> _Run:
         """Carry out a pending tail expansion: the frame's program is replaced by the new one."""
+        assert self._tail is not None, "no tail expansion pending"  # invariant: called when one is
         _, prog, args = self._tail
         self._tail = None
         old = frame.kids[0] if frame is not None else self._root
@@ -297,7 +297,7 @@ class Execution:
             if s in DONE:
                 self._set(r, State.SUCCEEDED if s is State.SUCCEEDED else State.FAILED, k.reason)
         elif isinstance(spec, Parallel):
-            self._step_parallel(r)
+            self._step_parallel(r, spec)
         elif isinstance(spec, Retry):
             k = r.kids[0]
             while True:
@@ -324,6 +324,7 @@ class Execution:
         elif isinstance(spec, Expand):
             if not r.kids:
                 return  # a tail expansion waiting for its frame
+            s = State.RUNNING
             while True:
                 s = self._tick(r.kids[0])
                 if self._tail is not None and self._tail[0] is r:
@@ -336,8 +337,8 @@ class Execution:
             if self._now >= r.deadline_ns:
                 self._set(r, State.SUCCEEDED)
 
-    def _step_parallel(self, r: _Run) -> None:
-        policy = r.spec.policy
+    def _step_parallel(self, r: _Run, spec: Parallel) -> None:
+        policy = spec.policy
         for k in r.kids:
             if k.state in (State.IDLE, State.RUNNING):
                 self._tick(k)

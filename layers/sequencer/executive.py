@@ -51,7 +51,7 @@ from typing import Mapping
 from layers.control.skills import SkillState
 from layers.sequencer.execution import Execution
 from layers.sequencer.program import Expand, Program, bind, children
-from layers.sequencer.tick import Change, Command, Context, Param, SkillEvent, StartGoal, State
+from layers.sequencer.tick import Change, Command, Context, Param, SkillEvent, StartGoal, State, Tick
 
 log = logging.getLogger(__name__)
 
@@ -251,7 +251,7 @@ class Executive:
         if r is not None and not r.safe:
             why = self.stale(now_ns) or interrupted
             if why:
-                self._finish(self._running.execution.halt(now_ns, why), out)
+                self._finish(r.execution.halt(now_ns, why), out)
                 self._start_safe(now_ns, why, out)
                 return out.step()
         if self._running is not None:
@@ -284,7 +284,7 @@ class Executive:
             why = "" if age <= self.config.stale_ns else (
                 f"late decision: it came back on a stale belief ({age / 1e9:g} s old, "
                 f"bound {self.config.stale_ns / 1e9:g} s)")
-        if why:
+        if why or choice is None:
             self._start_safe(now_ns, why, out)
             return out.step()
         self.counters.decisions += 1
@@ -298,6 +298,7 @@ class Executive:
         return Context(self._belief_map, self.features, events)
 
     def _start(self, now_ns: int, action: str, safe: bool, out: "_Out") -> None:
+        args: Mapping[str, Param]
         if self.mode == "fsm" and not safe:
             program, args = self.config.fsm_program, {}
         else:
@@ -316,12 +317,19 @@ class Executive:
         out.statuses[-1] = Status(out.statuses[-1].program, (), "running", self.config.safe_action, why)
         self._finish(self._tick_running(now_ns), out)
 
-    def _tick_running(self, now_ns: int):
-        return self._running.execution.tick(now_ns, self._context())
+    @property
+    def _current(self) -> "_Running":
+        """The running action (the callers run only while there is one)."""
+        if self._running is None:
+            raise RuntimeError("no action is running")
+        return self._running
 
-    def _finish(self, tick, out: "_Out") -> None:
+    def _tick_running(self, now_ns: int) -> Tick:
+        return self._current.execution.tick(now_ns, self._context())
+
+    def _finish(self, tick: Tick, out: "_Out") -> None:
         """Report ``tick`` of the running execution; end the action if its execution is done."""
-        r = self._running
+        r = self._current
         out.commands.extend(tick.commands)
         for c in tick.changes:
             out.status(_status(r.action, c))
@@ -340,7 +348,7 @@ class Executive:
             self._start(now_ns, self.config.fsm_program, False, out)
             self._fsm_args = {self.config.fsm_program: MappingProxyType({})}
             self._fsm_starts = {}
-        r = self._running
+        r = self._current
         tick = self._tick_running(now_ns)
         out.commands.extend(tick.commands)
         top_args = self._fsm_args.get(r.program, MappingProxyType({}))
@@ -393,9 +401,10 @@ def expansion_at(programs: Mapping[str, Program], path: str, top_args: Mapping[s
             args = MappingProxyType({k: bind(v, args) for k, v in node.args.items()})
             node, i, last = target.root, i + 2, target.name
             continue
-        node = next((k for k in children(node) if k.name == nxt), None)
-        if node is None:
+        child = next((k for k in children(node) if k.name == nxt), None)
+        if child is None:
             return None
+        node = child
         i += 1
     if isinstance(node, Expand) and node.tail:
         return "tail", node.program, MappingProxyType({k: bind(v, args) for k, v in node.args.items()})

@@ -269,7 +269,7 @@ class _Loader:
         if not isinstance(value, list) or not value:
             raise self.error(key, "'select' must be a non-empty list of {when = \"condition\", then = \"node\"} "
                              "and at last maybe {else = \"node\"}", path)
-        branches = []
+        branches: list[Branch] = []
         for i, b in enumerate(value):
             if branches and branches[-1].condition is None:
                 raise self.error(key, f"branch {i + 1} is unreachable: it follows the 'else' branch", path)

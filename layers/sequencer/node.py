@@ -28,7 +28,7 @@ from __future__ import annotations
 import argparse
 import logging
 from pathlib import Path
-from typing import Mapping
+from typing import Any, Callable, Mapping, cast
 
 from layers import controllers
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
@@ -36,9 +36,9 @@ from layers.sequencer.program import Program
 from layers.sequencer.tick import StartGoal
 from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
 from layers.transport.messages import (
-    Belief, Clock, DecideRequest, Decision, Executed, Features, SequencerStatus, SkillGoal, SkillStatus,
+    Belief, Clock, DecideRequest, Decision, Executed, Features, Outcome, SequencerStatus, SkillGoal, SkillStatus,
 )
-from layers.transport.node import Node
+from layers.transport.node import Node, started
 
 log = logging.getLogger(__name__)
 
@@ -73,7 +73,7 @@ class SequencerNode(Node):
 
     def start(self, bus: Bus) -> None:
         self._bus = bus
-        subs = [("filter/belief", Belief, self._on_belief), ("filter/features", Features, self._on_features),
+        subs: list[tuple[str, type[Any], Callable[[Any], None]]] = [("filter/belief", Belief, self._on_belief), ("filter/features", Features, self._on_features),
                 ("control/skill/*/status", SkillStatus, self._on_status), ("clock", Clock, self._on_clock)]
         for key, kind, cb in subs:
             self._handles.append(bus.subscribe(key, kind, cb))
@@ -121,7 +121,8 @@ class SequencerNode(Node):
 
     def _run_pending(self) -> None:
         now, self._pending = self._pending, None
-        self._tick(now)
+        if now is not None:
+            self._tick(now)
 
     def _on_clock(self, msg: Clock) -> None:
         self.lockstep = msg.rate == 0.0
@@ -148,8 +149,8 @@ class SequencerNode(Node):
             choice, problem = self._ask(now, step.ask)
             self._emit(self.executive.decided(now, choice, problem), statuses)
         for s in statuses or [self.executive.current_status()]:
-            self._bus.publish("sequencer/status", SequencerStatus(stamp_ns=now, program=s.program,
-                                                                  node_path=s.node_path, state=s.state, action=s.action))
+            started(self._bus, self.name).publish("sequencer/status", SequencerStatus(
+                stamp_ns=now, program=s.program, node_path=s.node_path, state=s.state, action=s.action))
 
     # I/O ---------------------------------------------------------------------------------------
     def _ask(self, now_ns: int, snap: Snapshot) -> tuple[Choice | None, str]:
@@ -157,7 +158,7 @@ class SequencerNode(Node):
         if belief is None or belief.stamp_ns != snap.stamp_ns:
             belief = Belief(stamp_ns=snap.stamp_ns, states=snap.states, probs=snap.probs)
         try:
-            d = self._bus.query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision,
+            d = started(self._bus, self.name).query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision,
                                 WATCHDOG_S if self.lockstep else self.decide_timeout_s)
         except (QueryTimeout, QueryError) as exc:
             kind = "timeout" if isinstance(exc, QueryTimeout) else "error"
@@ -168,7 +169,7 @@ class SequencerNode(Node):
 
     def _emit(self, step: Step, statuses: list) -> None:
         """Publish the step's goals and finished actions; its statuses go to ``statuses``."""
-        bus, now = self._bus, step.stamp_ns
+        bus, now = started(self._bus, self.name), step.stamp_ns
         for c in step.commands:
             if isinstance(c, StartGoal):
                 goal = SkillGoal(stamp_ns=now, goal_id=c.goal_id, skill=c.skill, params=_params(c.params))
@@ -179,7 +180,7 @@ class SequencerNode(Node):
         statuses.extend(step.statuses)
         for f in step.finished:
             bus.publish("sequencer/executed", Executed(stamp_ns=now, action=f.action, start_ns=f.start_ns,
-                                                       end_ns=f.end_ns, outcome=f.outcome))
+                                                       end_ns=f.end_ns, outcome=cast(Outcome, f.outcome)))
 
 
 def _params(params: Mapping) -> dict:
@@ -210,6 +211,9 @@ def load_scenario(root: Path) -> tuple[Mapping[str, Program], dict, str | None]:
     programs = load(root / "programs.toml", features={f.name: f.categories for f in sc.features},
                     states=sc.state_names, actions=actions)
     safe = (sc.reserved.get("sequencer") or {}).get("safe_action")
+    if safe is not None and not isinstance(safe, str):
+        raise kb.KbError(sc.files.get("sequencer", root), ("sequencer", "safe_action"),
+                         f"expected the name of an action, got {safe!r}")
     return programs, actions, safe
 
 

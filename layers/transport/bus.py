@@ -25,7 +25,7 @@ import functools
 import logging
 import threading
 from collections import deque
-from typing import Callable, Protocol, TypeVar
+from typing import Any, Callable, Protocol, TypeVar
 
 from layers.transport import codec, keyexpr, registry
 from layers.transport.link_faults import stamp_of
@@ -306,9 +306,10 @@ class MemoryBroker:
                 if target is not None:
                     subs = [target] if keyexpr.includes(target.pattern, full) else []
                 else:
-                    subs = self._routes.get(full)
-                    if subs is None:
-                        subs = self._routes[full] = [s for s in self._subs if keyexpr.includes(s.pattern, full)]
+                    routed = self._routes.get(full)
+                    if routed is None:
+                        routed = self._routes[full] = [s for s in self._subs if keyexpr.includes(s.pattern, full)]
+                    subs = routed
                 for sub in subs:
                     if sub.active:     # undeclared by an earlier callback of this sample
                         self.delivered += 1
@@ -374,6 +375,9 @@ class SessionBase:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+    def close(self) -> None:
+        raise NotImplementedError
 
     def _full(self, key: str) -> str:
         if self._closed:
@@ -510,7 +514,7 @@ class MemoryBus(SessionBase):
 
 def answer_query(
     counters: DiagnosticCounters, key: str, data: bytes, stream: registry.Stream,
-    handler: Callable[[M], Message],
+    handler: Callable[[Any], Message],
 ) -> bytes:
     """Decode a request, run ``handler``, encode its reply; :class:`QueryFailed` on any error."""
     counters.count_received(key)

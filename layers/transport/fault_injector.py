@@ -116,7 +116,9 @@ class FaultInjector:
         """Apply the active faults to ``data`` published on ``key`` and put the result with ``wire``."""
         with self._lock:
             if not self.faults:
-                items, started, ended = [(key, data)], [], []
+                items: list[tuple[str, bytes]] = [(key, data)]
+                started: list[str] = []
+                ended: list[str] = []
             else:
                 items = self.faults.outgoing(key, stamp_ns, data)
                 started, ended = self.faults.take_started()

@@ -35,6 +35,8 @@ import heapq
 import json
 import zlib
 from dataclasses import dataclass, field
+from typing import Any
+
 import numpy as np
 
 from layers.transport import keyexpr
@@ -115,7 +117,7 @@ class LinkFault:
         """The fault an injection event describes (:class:`FaultSpecError` if it does not)."""
         p = dict(e.params)
         fault_id = str(p.pop("id", "") or f"{e.kind}@{e.target}")
-        kwargs: dict[str, object] = {}
+        kwargs: dict[str, Any] = {}
         for name, kind in (("start_ns", int), ("end_ns", int), ("delay_ns", int), ("jitter_ns", int),
                            ("offset_ns", int), ("seed", int), ("p", float)):
             if name in p:

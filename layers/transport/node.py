@@ -19,6 +19,13 @@ import threading
 from layers.transport.bus import Bus
 
 
+def started(bus: Bus | None, node: str) -> Bus:
+    """The bus a node was started on (a callback runs only after :meth:`Node.start`)."""
+    if bus is None:
+        raise RuntimeError(f"{node}: not started on a bus")
+    return bus
+
+
 class Node:
     """A process's behaviour: subclasses set ``name`` and implement :meth:`start` (and :meth:`close`)."""
 

@@ -30,7 +30,7 @@ import logging
 import struct
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import BinaryIO, Callable, Mapping
+from typing import TYPE_CHECKING, BinaryIO, Callable, Mapping
 
 import zstandard
 from mcap.exceptions import McapError
@@ -41,6 +41,9 @@ from mcap.writer import CompressionType, Writer
 
 from layers.transport import codec, registry
 from layers.transport.messages import Clock, Message
+
+if TYPE_CHECKING:
+    from layers.transport.bus import Handle
 
 log = logging.getLogger(__name__)
 
@@ -89,7 +92,7 @@ class Recorder:
     def __exit__(self, *exc: object) -> None:
         self.close()
 
-    def attach(self, bus) -> object:
+    def attach(self, bus) -> "Handle":
         """Record every payload on ``bus`` (under its namespace); returns the subscription handle."""
         if bus.namespace != self.namespace:
             raise ValueError(f"bus namespace '{bus.namespace}' differs from the recorder's '{self.namespace}'")
@@ -244,7 +247,7 @@ def _read_linear(path: Path, messages: bool = True) -> tuple[dict[str, str] | No
     to the ``layers`` metadata record unless ``messages``); that record and the rows."""
     meta = None
     channels: dict[int, Channel] = {}
-    rows = []
+    rows: list = []
     with open(path, "rb") as f:
         records = StreamReader(f, validate_crcs=True).records
         while True:

@@ -51,7 +51,7 @@ import struct
 import threading
 import time
 from pathlib import Path
-from typing import Callable, Literal, Sequence, TypeVar
+from typing import Any, Callable, Literal, Sequence, TypeVar
 
 import zenoh
 
@@ -258,7 +258,7 @@ class ZenohBus(SessionBase):
     def _declare_publisher(self, key: str, stream: registry.Stream):
         """A publisher with the stream's QoS; for a latched key, also its cache queryable."""
         q = stream.qos
-        options = dict(
+        options: dict[str, Any] = dict(
             encoding=zenoh.Encoding.APPLICATION_JSON,
             congestion_control=zenoh.CongestionControl.BLOCK if q.block else zenoh.CongestionControl.DROP,
             priority=_PRIORITY[q.priority],
@@ -402,10 +402,11 @@ class ZenohBus(SessionBase):
             congestion_control=zenoh.CongestionControl.BLOCK, priority=_PRIORITY[stream.qos.priority],
             target=zenoh.QueryTarget.BEST_MATCHING,
         )
-        for reply in replies:
-            if reply.ok is not None:
-                return decode_reply(self.diagnostics, key, reply.ok.payload.to_bytes(), reply_type)
-            text = reply.err.payload.to_bytes().decode("utf-8", "replace")
+        for answered in replies:
+            if answered.ok is not None:
+                return decode_reply(self.diagnostics, key, answered.ok.payload.to_bytes(), reply_type)
+            err = answered.err
+            text = err.payload.to_bytes().decode("utf-8", "replace") if err is not None else "a reply with neither value nor error"
             raise QueryError(f"query '{key}': {text}")
         raise QueryTimeout(key, timeout_s)
 

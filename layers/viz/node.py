@@ -14,11 +14,12 @@ from __future__ import annotations
 
 import argparse
 import logging
+from typing import Any, Callable
 
 from layers import kb
 from layers.transport.bus import Bus, Handle
 from layers.transport.messages import Decision, Executed, FaultEvent, Localization, TruthCup, TruthIntent, TruthRobotPose
-from layers.transport.node import Node
+from layers.transport.node import Node, started
 from layers.viz import scene
 
 log = logging.getLogger(__name__)
@@ -39,7 +40,7 @@ class VizNode(Node):
     def start(self, bus: Bus) -> None:
         self.bus = bus
         bus.publish("viz/map", scene.map_update(0, self.cells, self.nodes))
-        subs = (("sim/truth/robot_pose", TruthRobotPose, self._on_pose),
+        subs: tuple[tuple[str, type[Any], Callable[[Any], None]], ...] = (("sim/truth/robot_pose", TruthRobotPose, self._on_pose),
                 ("control/localization", Localization, self._on_localization),
                 ("sim/truth/intent", TruthIntent, lambda m: bus.publish("viz/scene", scene.person_update(m))),
                 ("sim/truth/cup", TruthCup, lambda m: bus.publish("viz/scene", scene.cup_update(m))),
@@ -51,12 +52,12 @@ class VizNode(Node):
     def _on_pose(self, m: TruthRobotPose) -> None:
         self._poses += 1
         if self._poses % self.tf_every == 1 or self.tf_every == 1:
-            self.bus.publish("viz/tf", scene.robot_tf(m))
+            started(self.bus, self.name).publish("viz/tf", scene.robot_tf(m))
 
     def _on_localization(self, m: Localization) -> None:
         self._locs += 1
         if self._locs % self.tf_every == 1 or self.tf_every == 1:
-            self.bus.publish("viz/tf", scene.estimate_tf(m))
+            started(self.bus, self.name).publish("viz/tf", scene.estimate_tf(m))
 
     def _on_fault(self, key: str, data: bytes) -> None:
         from layers.transport import codec
@@ -64,9 +65,9 @@ class VizNode(Node):
         try:
             m = codec.decode(data, FaultEvent)
         except codec.DecodeError as e:
-            self.bus.diagnostics.count_rejected(key, e.reason, str(e))
+            started(self.bus, self.name).diagnostics.count_rejected(key, e.reason, str(e))
             return
-        self.bus.publish("viz/log", scene.fault_log(key, m))
+        started(self.bus, self.name).publish("viz/log", scene.fault_log(key, m))
 
     def close(self) -> None:
         for h in reversed(self._handles):
