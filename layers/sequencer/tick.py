@@ -31,6 +31,7 @@ class State(str, enum.Enum):
 
 
 DONE = (State.SUCCEEDED, State.FAILED, State.HALTED)
+_STATUSES = tuple(s.value for s in SkillState)
 
 
 @dataclass(frozen=True)
@@ -49,9 +50,6 @@ class SkillEvent:
     def terminal(self) -> bool:
         """The goal has ended (succeeded, failed or aborted)."""
         return SkillState(self.status).terminal
-
-
-_STATUSES = tuple(s.value for s in SkillState)
 
 
 @dataclass(frozen=True)

@@ -135,6 +135,13 @@ def test_the_holding_filter_is_the_kbs(scenario, ff):
         features.build(dataclasses.replace(scenario, holding=None))
 
 
+def test_the_kb_reads_the_attempts_the_holding_filter_knows():
+    from layers.filter import holding
+    from layers.kb import loader
+
+    assert loader.HOLDING_ATTEMPTS == holding.ATTEMPTS == ("grasp", "place")
+
+
 def test_a_holding_program_no_action_runs_is_an_error(tmp_path):
     root = _copy_kb(tmp_path)
     text = (root / "holding.toml").read_text().replace('grasp = ["pick"]', 'grasp = ["pik"]')
