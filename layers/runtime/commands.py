@@ -10,6 +10,7 @@ import signal
 import sys
 import threading
 from pathlib import Path
+from typing import cast
 
 
 log = logging.getLogger(__name__)
@@ -37,14 +38,20 @@ EPILOG_DEMO = """example:
 EPILOG_RECORD = """examples:
   layers record run.mcap --connect tcp/127.0.0.1:7447
   layers record run.mcap --exclude 'diagnostics/*' --split-size 100
+  layers record -o run.mcap -b 100000000 -d 60      (ros2 bag record's spelling: split at 100 MB or 60 s)
   layers record run.mcap --meta scenario=waiter --meta controller=pomdp   (then replay --check needs no flags)
+  layers record --control split      (a recorder that runs: start a new file; also status, pause, resume)
 """
 EPILOG_REPLAY = """examples:
   layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447
   layers replay run.mcap --rate max --include 'control/**' --include clock
   layers replay run.mcap --remap filter/belief=filter/belief --start 30 --duration 60 --loop
+  layers replay run.mcap -r 2 -l --start-offset 30 --playback-duration 60 -p   (ros2 bag play's spelling)
+  layers replay --control step --count 10     (a replay that runs: also status, pause, resume)
   layers replay run.mcap --check     (offline: the scenario and controller the recording names; exit 1 on a divergence)
 """
+CONTROL_TIMEOUT_S = 5.0
+"""Wall seconds ``--control`` waits for the recorder's or the replay's answer."""
 EPILOG_INFO = """example:
   layers info recordings/demo-20260101-120000.mcap --json
 """
@@ -65,18 +72,27 @@ def _cli_error(text: str) -> Exception:
 # run -------------------------------------------------------------------------------------
 def run_node(name: str, argv: list[str], verbose: bool = False) -> int:
     """``layers run NAME ARGV...``: build the node from its flags and run it as this process."""
-    from layers.runtime import process, processes
-    from layers.transport import zenoh_bus
+    from layers.runtime import processes
 
     if name == "router":
         return cmd_router(router_parser().parse_args(argv))
-    process.die_with_parent()  # before the factory, which may take long (a policy to solve)
     try:
-        parser = processes.parser(name)
-        args = parser.parse_args(argv)
-        args.verbose = args.verbose or verbose
-        if args.verbose:
-            logging.getLogger().setLevel(logging.DEBUG)
+        args = processes.parser(name).parse_args(argv)
+    except processes.NodeUnavailable as e:
+        raise _cli_error(str(e)) from None
+    return run_parsed(name, args, verbose)
+
+
+def run_parsed(name: str, args: argparse.Namespace, verbose: bool = False) -> int:
+    """Build the node of process ``name`` from its parsed flags and run it as this process."""
+    from layers.runtime import process, processes
+    from layers.transport import zenoh_bus
+
+    process.die_with_parent()  # before the factory, which may take long (a policy to solve)
+    args.verbose = getattr(args, "verbose", False) or verbose
+    if args.verbose:
+        logging.getLogger().setLevel(logging.DEBUG)
+    try:
         node = processes.make_node(name, args)
     except processes.NodeUnavailable as e:
         raise _cli_error(str(e)) from None
@@ -223,20 +239,42 @@ def cmd_demo(args: argparse.Namespace) -> int:
 
 # record, replay, info ------------------------------------------------------------------------
 def cmd_record(args: argparse.Namespace) -> int:
-    argv = ["--out", args.file]
-    for flag, values in (("--include", args.include), ("--exclude", args.exclude)):
-        for v in values or ():
-            argv += [flag, v]
-    for flag, value in (("--split-size", args.split_size), ("--split-duration", args.split_duration)):
-        if value is not None:
-            argv += [flag, str(value)]
-    for flag in ("connect", "listen", "meta"):
-        for v in getattr(args, flag) or ():
-            argv += [f"--{flag}", v]
-    for flag in ("zenoh_config", "mode"):
-        if getattr(args, flag) is not None:
-            argv += [f"--{flag.replace('_', '-')}", getattr(args, flag)]
-    return run_node("recorder", argv + ["--namespace", args.namespace], args.verbose)
+    """``layers record [FILE.mcap]``: the recorder process (its flags are ``layers run recorder``'s)."""
+    if args.control is not None:
+        if args.file is not None or args.out is not None:
+            raise _cli_error("record --control talks to a recorder that runs: give no FILE.mcap")
+        return control(args, "recorder/control", args.control)
+    if args.file is not None and args.out is not None:
+        raise _cli_error("record: give the file once, as FILE.mcap or as -o FILE.mcap")
+    args.out = args.file or args.out
+    return run_parsed("recorder", args, args.verbose)
+
+
+def control(args: argparse.Namespace, key: str, command: str) -> int:
+    """``--control COMMAND``: ask the recorder or the replay that runs on the bus (``{ns}/key``) and
+    print its answer; an error when nothing answers within :data:`CONTROL_TIMEOUT_S`."""
+    from layers.transport import registry, zenoh_bus
+    from layers.transport.bus import QueryError, QueryTimeout
+    from layers.transport.messages import Control, ControlCommand, ControlState, MessageError
+
+    if args.namespace is None:
+        args.namespace = registry.DEFAULT_NAMESPACE
+    try:
+        request = Control(stamp_ns=0, command=cast(ControlCommand, command), count=getattr(args, "count", 1))
+        bus = zenoh_bus.open_bus(args, "control")
+    except (MessageError, zenoh_bus.SessionError, zenoh_bus.ConfigError) as e:
+        raise _cli_error(f"--control: {e}") from None
+    with bus:
+        try:
+            state = bus.query(key, request, ControlState, CONTROL_TIMEOUT_S)
+        except QueryTimeout:
+            raise _cli_error(f"--control {command}: nothing answered on {args.namespace}/{key} within "
+                             f"{CONTROL_TIMEOUT_S:g} s (is one running, with this --namespace and --connect?)") from None
+        except QueryError as e:
+            raise _cli_error(f"--control {command}: {e}") from None
+    detail = ", ".join(f"{k} {v}" for k, v in state.detail.items())
+    print(f"{state.process}: {state.state}" + (f" ({detail})" if detail else ""))
+    return 0
 
 
 def _decider(controller):
@@ -293,6 +331,12 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from layers.transport import zenoh_bus
     from layers.transport.recording import RecordingError
 
+    if args.control is not None:
+        if args.file is not None or args.check:
+            raise _cli_error("replay --control talks to a replay that runs: give no FILE.mcap and no --check")
+        return control(args, "replay/control", args.control)
+    if args.file is None:
+        raise _cli_error("replay: FILE.mcap is required (or --control CMD, for a replay that runs)")
     if getattr(args, "check", False):
         return cmd_check(args)
     try:
@@ -346,8 +390,8 @@ def cmd_info(args: argparse.Namespace) -> int:
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Register this package's subcommands on the ``layers`` parser."""
     from layers.runtime.processes import NODES
-    from layers.runtime.recorder_node import add_selection_arguments
-    from layers.runtime.replay_node import add_arguments as add_replay_arguments
+    from layers.runtime.recorder_node import COMMANDS as RECORDER_COMMANDS, add_arguments as add_recorder_arguments
+    from layers.runtime.replay_node import COMMANDS as REPLAY_COMMANDS, add_arguments as add_replay_arguments
     from layers.transport import zenoh_bus
 
     r = sub.add_parser("run", help="run one process (a node) until SIGINT/SIGTERM", epilog=EPILOG_RUN,
@@ -379,22 +423,23 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
     de.set_defaults(func=cmd_demo)
 
     rec = sub.add_parser("record", help="record every key under the namespace to MCAP", epilog=EPILOG_RECORD,
-                         formatter_class=RAW, description="The recorder process, standalone. Flags after the "
-                         "recorder's are the transport flags (--connect ...).")
-    rec.add_argument("file", metavar="FILE.mcap")
-    add_selection_arguments(rec)
-    rec.add_argument("--split-size", type=float, metavar="MB", help="start a new file every MB megabytes")
-    rec.add_argument("--split-duration", type=float, metavar="S",
-                     help="start a new file every S seconds of simulated time")
-    rec.add_argument("--meta", action="append", metavar="KEY=VALUE",
-                     help="describe the run in the file's metadata (repeatable), e.g. scenario=waiter controller=pomdp")
+                         formatter_class=RAW, description="The recorder process, standalone (= layers run "
+                         "recorder --out FILE.mcap). Flags after the recorder's are the transport flags (--connect ...).")
+    rec.add_argument("file", metavar="FILE.mcap", nargs="?", help="file to write (or -o FILE.mcap)")
+    add_recorder_arguments(rec)
+    rec.add_argument("--control", choices=RECORDER_COMMANDS, metavar="|".join(RECORDER_COMMANDS),
+                     help="instead of recording, tell the recorder that runs to " + ", ".join(RECORDER_COMMANDS))
     zenoh_bus.add_arguments(rec)
     rec.set_defaults(func=cmd_record)
 
     rp = sub.add_parser("replay", help="republish a recording with its simulated timing", epilog=EPILOG_REPLAY,
                         formatter_class=RAW, description="Publish the messages of FILE.mcap on the bus at "
-                        "--rate, with the clock; pause/resume/step through {ns}/replay/control.")
+                        "--rate, with the clock; pause, resume or step it with layers replay --control.")
     add_replay_arguments(rp)
+    co = rp.add_argument_group("--control (a replay that runs)")
+    co.add_argument("--control", choices=REPLAY_COMMANDS, metavar="|".join(REPLAY_COMMANDS),
+                    help="instead of replaying, tell the replay that runs to " + ", ".join(REPLAY_COMMANDS))
+    co.add_argument("--count", type=int, default=1, metavar="N", help="with --control step: play N messages (default 1)")
     ck = rp.add_argument_group("--check (offline: no bus)")
     ck.add_argument("--check", action="store_true",
                     help="recompute the filter's features and beliefs from the recorded measurements and executed "

@@ -16,11 +16,12 @@ Splitting: a new file is started when the current one reaches ``split_size_mb`` 
 when ``split_duration_s`` seconds of simulated time (the clock; wall time if no clock is
 recorded) have passed since it began, or on a ``split`` command (checked at each flush); the
 next part begins with the next message. Part 0 is the path given; part ``i`` is
-``{stem}-{i:03d}{suffix}``.
+``{stem}-{i:03d}{suffix}``. The flags: ``--split-size MB`` or ``-b/--max-bag-size BYTES``,
+``--split-duration S`` or ``-d/--max-bag-duration S`` (``ros2 bag record``'s spellings).
 
 Control: the queryable ``{ns}/recorder/control`` takes a :class:`~layers.transport.messages.Control`
-(``status``, ``pause``, ``resume``, ``split``) and replies with a
-:class:`~layers.transport.messages.ControlState`. Paused, payloads are discarded (counted in
+(:data:`COMMANDS`: ``status``, ``pause``, ``resume``, ``split``; ``layers record --control``
+sends them) and replies with a :class:`~layers.transport.messages.ControlState`. Paused, payloads are discarded (counted in
 ``paused``), not queued.
 """
 
@@ -41,6 +42,9 @@ from layers.transport.node import Node
 from layers.transport.recording import Recorder
 
 log = logging.getLogger(__name__)
+
+COMMANDS = ("status", "pause", "resume", "split")
+"""What the control queryable ``{ns}/recorder/control`` takes."""
 
 FLUSH_INTERVAL_S = 0.5
 QUEUE_MAX = 200_000
@@ -128,8 +132,8 @@ class RecorderNode(Node):
             self._paused = False
         elif request.command == "split":
             self._split_requested = True
-        elif request.command == "step":
-            raise ValueError("'step' is a replay command; the recorder takes status, pause, resume, split")
+        elif request.command not in COMMANDS:
+            raise ValueError(f"'{request.command}' is a replay command; the recorder takes {', '.join(COMMANDS)}")
         return self.state()
 
     def state(self) -> ControlState:
@@ -248,16 +252,32 @@ class RecorderNode(Node):
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """The recorder's flags (``layers run recorder`` and ``layers record``)."""
-    parser.add_argument("--out", metavar="FILE.mcap", help="file to write (default: recordings/record-TIME.mcap)")
+    parser.add_argument("-o", "--out", "--output", dest="out", metavar="FILE.mcap",
+                        help="file to write (default: recordings/record-TIME.mcap)")
     add_selection_arguments(parser)
-    parser.add_argument("--split-size", type=float, metavar="MB", help="start a new file every MB megabytes")
-    parser.add_argument("--split-duration", type=float, metavar="S",
-                        help="start a new file every S seconds of simulated time")
+    add_split_arguments(parser)
     parser.add_argument("--flush-interval", type=float, default=FLUSH_INTERVAL_S, metavar="S",
                         help="write buffered messages to disk every S wall seconds (default %(default)s)")
     parser.add_argument("--meta", action="append", type=meta_item, metavar="KEY=VALUE",
                         help="describe the run in the file's metadata (repeatable; launch writes scenario, "
                              "controller, seed, rate and minutes, which 'layers replay --check' reads)")
+
+
+def add_split_arguments(parser: argparse.ArgumentParser) -> None:
+    """When the recorder starts a new file (``ros2 bag record``'s ``-b`` and ``-d`` too)."""
+    parser.add_argument("--split-size", type=float, metavar="MB", help="start a new file every MB megabytes")
+    parser.add_argument("-b", "--max-bag-size", type=int, metavar="BYTES",
+                        help="the same in bytes (as ros2 bag record -b)")
+    parser.add_argument("-d", "--split-duration", "--max-bag-duration", dest="split_duration", type=float,
+                        metavar="S", help="start a new file every S seconds of simulated time")
+
+
+def split_size_from(args: argparse.Namespace) -> float | None:
+    """``--split-size`` in MB, or ``--max-bag-size`` converted (giving both is an error)."""
+    size, size_bytes = getattr(args, "split_size", None), getattr(args, "max_bag_size", None)
+    if size is not None and size_bytes is not None:
+        raise ValueError("--split-size and -b/--max-bag-size say the same; give one")
+    return size_bytes / 1e6 if size_bytes is not None else size
 
 
 def meta_item(text: str) -> tuple[str, str]:
@@ -285,5 +305,5 @@ def default_path(prefix: str = "record") -> Path:
 def make_node(args: argparse.Namespace) -> RecorderNode:
     path = Path(args.out) if args.out else default_path()
     return RecorderNode(path, include=args.include or ("**",), exclude=args.exclude or (),
-                        split_size_mb=args.split_size, split_duration_s=args.split_duration,
+                        split_size_mb=split_size_from(args), split_duration_s=args.split_duration,
                         flush_interval_s=args.flush_interval, run=dict(getattr(args, "meta", None) or ()))

@@ -9,8 +9,10 @@ that is at least :data:`CLOCK_PERIOD_NS` after the previous one.
 
 ``--start S`` skips the first S simulated seconds, ``--duration S`` stops S seconds later,
 ``--remap FROM=TO`` renames relative keys starting with ``FROM`` (the result must be a key of
-the registry), ``--loop`` starts again at the end. The queryable ``{ns}/replay/control`` takes
-``status``, ``pause``, ``resume`` and ``step`` (play ``count`` messages while paused).
+the registry), ``--loop`` starts again at the end (``ros2 bag play``'s ``-r``, ``-l``,
+``--start-offset``, ``--playback-duration``, ``-p`` and ``OLD:=NEW`` are taken too). The queryable
+``{ns}/replay/control`` takes :data:`COMMANDS`: ``status``, ``pause``, ``resume`` and ``step``
+(play ``count`` messages while paused); ``layers replay --control`` sends them.
 """
 
 from __future__ import annotations
@@ -32,14 +34,18 @@ from layers.transport.recording import read_recording
 
 log = logging.getLogger(__name__)
 
+COMMANDS = ("status", "pause", "resume", "step")
+"""What the control queryable ``{ns}/replay/control`` takes."""
+
 CLOCK_PERIOD_NS = TICK_NS
 """Period of the clock made up for recordings without one (the simulator's tick)."""
 
 
 def parse_remap(text: str) -> tuple[str, str]:
-    source, sep, target = text.partition("=")
+    """``--remap FROM=TO``, or ``FROM:=TO`` as ``ros2 bag play --remap`` spells it."""
+    source, sep, target = text.partition(":=") if ":=" in text else text.partition("=")
     if not sep or not source or not target:
-        raise argparse.ArgumentTypeError(f"'{text}' is not of the form FROM=TO (relative keys)")
+        raise argparse.ArgumentTypeError(f"'{text}' is not of the form FROM=TO or FROM:=TO (relative keys)")
     return source, target
 
 
@@ -100,8 +106,8 @@ class ReplayNode(Node):
         elif request.command == "step":
             self._paused = True
             self._steps += request.count
-        elif request.command == "split":
-            raise ValueError("'split' is a recorder command; replay takes status, pause, resume, step")
+        elif request.command not in COMMANDS:
+            raise ValueError(f"'{request.command}' is a recorder command; replay takes {', '.join(COMMANDS)}")
         self._wake.set()
         return self.state()
 
@@ -164,20 +170,25 @@ class ReplayNode(Node):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from layers.runtime.recorder_node import add_selection_arguments
 
-    parser.add_argument("file", metavar="FILE.mcap", help="a recording of layers' recorder")
-    parser.add_argument("--rate", type=parse_rate, default=1.0, metavar="R|max",
+    parser.add_argument("file", metavar="FILE.mcap", nargs="?", help="a recording of layers' recorder")
+    parser.add_argument("-r", "--rate", type=parse_rate, default=1.0, metavar="R|max",
                         help="simulated seconds per wall second, or 'max' (default 1)")
-    parser.add_argument("--loop", action="store_true", help="start again at the end")
-    parser.add_argument("--start", type=float, default=0.0, metavar="S", help="skip the first S simulated seconds")
-    parser.add_argument("--duration", type=float, default=None, metavar="S", help="play S simulated seconds")
+    parser.add_argument("-l", "--loop", action="store_true", help="start again at the end")
+    parser.add_argument("--start", "--start-offset", dest="start", type=float, default=0.0, metavar="S",
+                        help="skip the first S simulated seconds")
+    parser.add_argument("--duration", "--playback-duration", dest="duration", type=float, default=None,
+                        metavar="S", help="play S simulated seconds")
     add_selection_arguments(parser)
     parser.add_argument("--remap", type=parse_remap, action="append", default=[], metavar="FROM=TO",
-                        help="publish relative keys starting with FROM under TO instead (repeatable)")
-    parser.add_argument("--paused", action="store_true",
-                        help="start paused (resume or step through {ns}/replay/control)")
+                        help="publish relative keys starting with FROM under TO instead (repeatable; "
+                             "FROM:=TO also)")
+    parser.add_argument("-p", "--paused", "--start-paused", dest="paused", action="store_true",
+                        help="start paused (then: layers replay --control resume|step)")
 
 
 def make_node(args: argparse.Namespace) -> ReplayNode:
+    if args.file is None:
+        raise ValueError("replay: FILE.mcap is required (or --control CMD, for a replay that runs)")
     return ReplayNode(args.file, rate=args.rate, loop=args.loop, start_s=args.start, duration_s=args.duration,
                       include=args.include or ("**",), exclude=args.exclude or (), remap=args.remap,
                       paused=args.paused)

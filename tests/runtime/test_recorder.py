@@ -164,3 +164,38 @@ def test_split_by_simulated_duration(tmp_path):
     parts = [[t for t, _, _ in read_recording(p)[1]] for p in node.parts]
     assert parts == [[500_000_000, 1_000_000_000, 1_400_000_000, 1_600_000_000],
                      [2_000_000_000, 2_500_000_000, 3_000_000_000]]
+
+
+def test_ros2_bag_record_spellings_mean_ours(tmp_path):
+    from layers.runtime import processes, recorder_node
+
+    parse = processes.parser("recorder").parse_args
+    out = str(tmp_path / "x.mcap")
+    ours = recorder_node.make_node(parse(["--out", out, "--split-size", "2", "--split-duration", "5"]))
+    ros2 = recorder_node.make_node(parse(["-o", out, "-b", "2000000", "-d", "5"]))
+    assert (ours.path, ours.split_size_bytes, ours.split_duration_ns) == (
+        ros2.path, ros2.split_size_bytes, ros2.split_duration_ns) == (tmp_path / "x.mcap", 2_000_000, 5_000_000_000)
+    assert recorder_node.make_node(parse(["--output", out, "--max-bag-duration", "7"])).split_duration_ns == 7 * 10**9
+    with pytest.raises(ValueError, match="--split-size and -b/--max-bag-size say the same; give one"):
+        recorder_node.make_node(parse(["-o", out, "--split-size", "2", "-b", "2000000"]))
+
+
+def test_record_control_split_from_the_command_line(spawn, router, client, tmp_path):
+    out = tmp_path / "out.mcap"
+    recorder = spawn("record", "-o", str(out), "--connect", router)
+    assert wait_for(lambda: "recorder" in client.alive(), 15.0), recorder.output
+    client.publish("clock", m.Clock(stamp_ns=0))
+    c = spawn("record", "--control", "split", "--connect", router)
+    assert c.wait(30.0) == 0, c.output
+    assert c.output.startswith(f"recorder: recording (path {out}, part 0, ")
+
+    def part() -> int:
+        return client.query("recorder/control", m.Control(stamp_ns=0, command="status"), m.ControlState, 2.0).detail["part"]
+
+    client.publish("clock", m.Clock(stamp_ns=100_000_000))   # the next part begins with its first message
+    assert wait_for(lambda: part() == 1, 10.0)
+    c = spawn("record", "x.mcap", "--control", "step", "--connect", router)
+    assert c.wait(30.0) != 0 and "invalid choice: 'step'" in c.output
+    recorder.signal(signal.SIGTERM)
+    assert recorder.wait(10.0) == 0
+    assert (tmp_path / "out-001.mcap").is_file()

@@ -117,3 +117,46 @@ def test_replay_control_over_zenoh(spawn, router, client, tmp_path):
     control("resume")
     assert proc.wait(15.0) == 0, proc.output
     assert wait_for(lambda: len(got) == len(rows), 5.0)
+
+
+def test_ros2_bag_play_spellings_mean_ours():
+    from layers.cli import build_parser
+
+    parse = build_parser().parse_args
+    ours = parse(["replay", "r.mcap", "--rate", "2", "--loop", "--start", "30", "--duration", "60", "--paused",
+                  "--remap", "filter/belief=test/belief"])
+    ros2 = parse(["replay", "r.mcap", "-r", "2", "-l", "--start-offset", "30", "--playback-duration", "60", "-p",
+                  "--remap", "filter/belief:=test/belief"])
+    assert vars(ours) == vars(ros2)
+    assert (ros2.rate, ros2.loop, ros2.start, ros2.duration, ros2.paused, ros2.remap) == (
+        2.0, True, 30.0, 60.0, True, [("filter/belief", "test/belief")])
+    assert parse(["replay", "r.mcap", "--start-paused"]).paused
+
+
+def test_replay_control_from_the_command_line(spawn, router, client, tmp_path):
+    path = tmp_path / "rec.mcap"
+    rows = make_recording(path, n=5)
+    got = collect(client)
+    proc = spawn("replay", str(path), "-r", "max", "-p", "--connect", router)
+    assert wait_for(lambda: "replay" in client.alive(), 15.0), proc.output
+
+    def control(*args: str) -> str:
+        c = spawn("replay", "--control", *args, "--connect", router)
+        assert c.wait(30.0) == 0, c.output
+        return c.output
+
+    assert control("status").startswith(f"replay: paused (path {path}, played 0, total 10, loops 0")
+    assert control("step", "--count", "3").startswith("replay: paused")
+    assert wait_for(lambda: len(got) == 3, 5.0)
+    assert "played 3" in control("status")
+    control("resume")
+    assert proc.wait(15.0) == 0, proc.output
+    assert wait_for(lambda: len(got) == len(rows), 5.0)
+
+
+def test_replay_control_with_nothing_to_answer_says_so(spawn, router):
+    c = spawn("replay", "--control", "pause", "--connect", router, "--namespace", "nobody")
+    assert c.wait(30.0) != 0
+    assert "--control pause: nothing answered on nobody/replay/control within 5 s" in c.output
+    c = spawn("replay", "--connect", router)
+    assert c.wait(30.0) != 0 and "replay: FILE.mcap is required (or --control CMD" in c.output
