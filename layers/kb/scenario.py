@@ -21,7 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import MappingProxyType
-from typing import Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -96,14 +96,17 @@ class Cell:
 class Holding:
     """The holding feature's filter (``[holding]``): its (held, empty) categories and the numbers
     of :class:`layers.filter.holding.HoldingModel` the kb gives (``params``, same names; SI units,
-    ``slip`` and ``pickup`` per 50 ms filter tick). Fields the kb leaves out keep the filter's
-    defaults."""
+    ``slip`` and ``pickup`` per 50 ms filter tick; ``cup_mass_kg`` is required). Fields the kb
+    leaves out keep the filter's defaults."""
 
     feature: str
     held: str
     empty: str
     params: Mapping[str, float]
     where: Where
+    attempts: Mapping[str, str] = field(default_factory=lambda: MappingProxyType({}))
+    """Program -> ``grasp`` or ``place``: the programs whose outcome is a grasp or place attempt's
+    (``[holding]`` ``grasp = [...]``, ``place = [...]``)."""
 
 
 @dataclass(frozen=True)
@@ -233,7 +236,7 @@ class Rule:
     origin: tuple[str, ...]
     target: Mapping[str, frozenset[str] | str]
     space: tuple[str, ...]
-    params: Mapping[str, object]
+    params: Mapping[str, Any]  # the operation's numbers and tables, by op (layers/kb/rule.py)
     where: Where
 
     def label(self) -> str:

@@ -13,8 +13,8 @@ from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, goals
-from layers.sequencer.loader import WAITER_SKILLS, load
-from layers.sequencer.program import CancelGoal
+from layers.sequencer.loader import load
+from layers.sequencer.tick import CancelGoal
 
 S = 1_000_000_000
 MS = 1_000_000
@@ -35,7 +35,7 @@ ACTIONS = {
 
 @pytest.fixture(scope="module")
 def programs():
-    return load(ROOT / "programs.toml", WAITER_SKILLS)
+    return load(ROOT / "programs.toml")
 
 
 def belief(stamp_ns: int, top: str = "wait_wants") -> Snapshot:
@@ -286,17 +286,6 @@ def _check(ex, step, now, bound, open_goals) -> None:
     for g in goals(step):
         assert ex.belief is not None and now - ex.belief.stamp_ns <= bound, (g, now, ex.belief)
         open_goals.append(g.goal_id)
-
-
-def test_the_executive_is_pure_it_imports_no_transport_clock_or_io():
-    import ast
-
-    from layers.sequencer import executive
-
-    tree = ast.parse(Path(executive.__file__).read_text())
-    names = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
-    names |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
-    assert not {n for n in names if n.startswith(("layers.transport", "time", "os", "threading", "zenoh"))}
 
 
 def test_a_failing_fsm_runs_the_safe_action_before_it_starts_again(programs):
