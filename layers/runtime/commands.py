@@ -30,6 +30,7 @@ EPILOG_LAUNCH = """examples:
   layers launch waiter --nodes filter,reasoner,sequencer,sim --restart --json
   layers launch waiter --speech-backend sphinx --minutes 1 --rate max --record run.mcap
   layers launch waiter --minutes 2 --rate 10 --faults plan.toml --record run.mcap
+  layers secure /tmp/sec && layers launch waiter --minutes 1 --rate max --zenoh-config /tmp/sec/secure.json5
 """
 EPILOG_DEMO = """example:
   layers demo --minutes 3 --rate max     (records to recordings/demo-YYYYmmdd-HHMMSS.mcap)
@@ -123,7 +124,7 @@ def cmd_router(args: argparse.Namespace) -> int:
 
     process.die_with_parent()
     zenoh_bus.configure_log(bool(getattr(args, "verbose", False)))
-    listen = args.listen or [zenoh_bus.DEFAULT_ENDPOINT]
+    listen = args.listen or (None if args.zenoh_config else [zenoh_bus.DEFAULT_ENDPOINT])
     stop = threading.Event()
     with process.Signals(stop):  # a router that cannot close within the deadline exits anyway
         try:
@@ -131,7 +132,7 @@ def cmd_router(args: argparse.Namespace) -> int:
         except zenoh_bus.ConfigError as e:
             raise _cli_error(str(e)) from None
         except zenoh_bus.ZError as e:
-            raise _cli_error(f"cannot start the router on {', '.join(listen)}: {e}") from None
+            raise _cli_error(f"cannot start the router on {', '.join(listen or [args.zenoh_config])}: {e}") from None
     return 0
 
 
@@ -154,6 +155,7 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
         nodes=nodes, values=values, run=vocabulary.describe(values), record=record, restart=args.restart,
         minutes=args.minutes, namespace=args.namespace, log_dir=Path(args.log_dir) if args.log_dir else None,
         timeout_s=args.timeout, verbose=args.verbose, progress=None if args.json else _progress, plan=plan,
+        zenoh_config=Path(args.zenoh_config).resolve() if args.zenoh_config else None,
     )
     try:
         runner = launch.Launch(options)
@@ -205,6 +207,9 @@ def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
     p.add_argument("--nodes", metavar="A,B,...",
                    help="processes to start, in order (default: every available one, the simulator last)")
     p.add_argument("--namespace", default=registry.DEFAULT_NAMESPACE, help="key prefix (default: %(default)s)")
+    p.add_argument("--zenoh-config", metavar="FILE.json5",
+                   help="Zenoh configuration for the router and every process, e.g. a folder made by "
+                        "'layers secure DIR' (TLS, passwords, access control: kb/zenoh/README.md)")
     p.add_argument("--log-dir", metavar="DIR", help="folder for the processes' logs (default: a new temporary one)")
     p.add_argument("--timeout", type=float, metavar="S", help="stop after S wall seconds at the latest")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of progress and a summary")
@@ -342,6 +347,22 @@ def cmd_info(args: argparse.Namespace) -> int:
     return 0
 
 
+# secure --------------------------------------------------------------------------------------
+EPILOG_SECURE = """example:
+  layers secure /tmp/sec                      (secure.json5, users.txt, certs/ca.pem, certs/router*.pem)
+  layers launch waiter --minutes 1 --rate max --zenoh-config /tmp/sec/secure.json5
+"""
+
+
+def cmd_secure(args: argparse.Namespace) -> int:
+    from layers.transport.access import write_secure_dir
+
+    config = write_secure_dir(args.dir, args.days)
+    print(f"{config}: kb/zenoh/secure.json5 with {config.parent / 'users.txt'} (a password per process) "
+          f"and {config.parent / 'certs'} (a test CA, a router certificate for 127.0.0.1, valid {args.days:g} days)")
+    return 0
+
+
 # registration ---------------------------------------------------------------------------------
 def add_commands(sub: argparse._SubParsersAction) -> None:
     """Register this package's subcommands on the ``layers`` parser."""
@@ -410,6 +431,15 @@ def add_commands(sub: argparse._SubParsersAction) -> None:
                     help="the reasoner's --policy file, if it had one (default: its cache/kb lookup)")
     zenoh_bus.add_arguments(rp)
     rp.set_defaults(namespace=None, func=cmd_replay)
+
+    se = sub.add_parser("secure", help="a folder with the secured Zenoh configuration, passwords and test certificates",
+                        epilog=EPILOG_SECURE, formatter_class=RAW,
+                        description="Write DIR/secure.json5 (kb/zenoh/secure.json5: TLS, user/password, access "
+                        "control), DIR/users.txt (a random password per process) and DIR/certs/ (a test CA and a "
+                        "router certificate for 127.0.0.1 and localhost). See kb/zenoh/README.md.")
+    se.add_argument("dir", metavar="DIR")
+    se.add_argument("--days", type=float, default=1.0, help="validity of the certificates (default: %(default)s)")
+    se.set_defaults(func=cmd_secure)
 
     inf = sub.add_parser("info", help="channels, counts, rates and duration of a recording", epilog=EPILOG_INFO,
                          formatter_class=RAW, description="Summarise FILE.mcap from its MCAP summary.")

@@ -38,6 +38,7 @@ from layers.controllers import DEFAULT, controller
 from layers.runtime import processes
 from layers.runtime.process import PARENT_ENV
 from layers.transport.messages import Clock, Decision, Diagnostics, Executed
+from layers.transport.access import link_protocol
 from layers.transport.zenoh_bus import ZenohBus, free_port, wait_port
 
 log = logging.getLogger(__name__)
@@ -146,6 +147,9 @@ class LaunchOptions:
     progress: Callable[[str], None] | None = None
     plan: object | None = None
     """A :class:`layers.faults.plan.Plan` to carry out (``--faults PLAN``), or None."""
+    zenoh_config: Path | None = None
+    """``--zenoh-config``, given to the router, every process and launch's own session; the
+    endpoint's protocol is the file's (``tls`` for kb/zenoh/secure.json5)."""
 
 
 class _Observer:
@@ -211,7 +215,8 @@ class Launch:
         self.log_dir = options.log_dir or Path(tempfile.mkdtemp(prefix="layers-launch-"))
         self.log_dir.mkdir(parents=True, exist_ok=True)
         self.port = free_port()
-        self.endpoint = f"tcp/127.0.0.1:{self.port}"
+        self.endpoint = f"{link_protocol(options.zenoh_config)}/127.0.0.1:{self.port}"
+        self._config = ["--zenoh-config", str(options.zenoh_config)] if options.zenoh_config else []
         self.children: dict[str, Child] = {}
         self.observer = _Observer()
         self.stop = threading.Event()
@@ -248,14 +253,14 @@ class Launch:
         # -P: the working directory is not put on sys.path, so a user's sim.py cannot stand in for ours
         base = [sys.executable, "-P", "-m", "layers.cli"] + (["-v"] if self.options.verbose else [])
         if name == "router":
-            return base + ["router", "--listen", self.endpoint]
+            return base + ["router", "--listen", self.endpoint] + self._config
         argv = base + ["run", name] + processes.run_argv(name, self.options.values)
         if name == "recorder":
             argv += ["--out", str(self.options.record)]
         if name == "recorder":  # the run's description, for replay --check and info
             for key, value in self.options.run.items():
                 argv += ["--meta", f"{key}={value}"]
-        return argv + ["--connect", self.endpoint, "--namespace", self.options.namespace]
+        return argv + ["--connect", self.endpoint, "--namespace", self.options.namespace] + self._config
 
     def _start(self, name: str, wait: bool = True) -> None:
         child = self.children.get(name) or Child(name, self._argv(name), self.log_dir / f"{name}.log")
@@ -351,7 +356,8 @@ class Launch:
         t0 = time.monotonic()
         try:
             self._start("router")
-            bus = ZenohBus("launch", namespace=self.options.namespace, mode="client", connect=[self.endpoint])
+            bus = ZenohBus("launch", namespace=self.options.namespace, mode="client", connect=[self.endpoint],
+                           config_file=self.options.zenoh_config)
             self.observer.attach(bus)
             first = (["recorder"] if self.options.record is not None else []) + \
                 [n for n in self.nodes if n != self.primary]

@@ -55,7 +55,7 @@ from typing import Callable, Literal, Sequence, TypeVar
 
 import zenoh
 
-from layers.transport import codec, keyexpr, registry
+from layers.transport import access, codec, keyexpr, registry
 from layers.transport.bus import (
     DiagnosticCounters, Handle, QueryError, QueryFailed, QueryTimeout, answer_query, check_kind,
     check_publish, decode_reply, receiver, SessionBase,
@@ -136,13 +136,16 @@ def _check_endpoints(setting: str, endpoints: Sequence[str]) -> list[str]:
 
 def zenoh_config(
     mode: Mode | None = None, connect: Sequence[str] | None = None, listen: Sequence[str] | None = None,
-    config_file: str | Path | None = None,
+    config_file: str | Path | None = None, process: str | None = None,
 ) -> zenoh.Config:
     """A Zenoh configuration following the network rules (see the module docstring).
 
     Arguments of None mean: from ``config_file`` if it sets them, else the defaults (mode
-    ``client``; loopback endpoints for the mode).
+    ``client``; loopback endpoints for the mode). File names in ``config_file`` are relative to
+    its folder; with a user/password dictionary, a session of ``process`` authenticates as the
+    user ``process`` (:mod:`layers.transport.access`).
     """
+    path = None
     if config_file is not None:
         path = Path(config_file)
         if not path.is_file():
@@ -151,6 +154,7 @@ def zenoh_config(
             config = zenoh.Config.from_json5(path.read_text())
         except zenoh.ZError as e:
             raise ConfigError(f"{path}: not a valid Zenoh configuration: {e}") from None
+        access.resolve_paths(config, path.parent)
     else:
         config = zenoh.Config()
     defaults = zenoh.Config()
@@ -159,6 +163,11 @@ def zenoh_config(
     if mode not in ("client", "peer", "router"):
         raise ConfigError(f"mode: '{mode}' is not one of 'client', 'peer', 'router'")
     config.insert_json5("mode", json.dumps(mode))
+    if path is not None:
+        try:
+            access.apply_credentials(config, mode, process, path)
+        except access.AccessError as e:
+            raise ConfigError(str(e)) from None
     if listen is None and config.get_json("listen/endpoints") == defaults.get_json("listen/endpoints"):
         listen = [DEFAULT_ENDPOINT] if mode == "router" else ["tcp/127.0.0.1:0"] if mode == "peer" else []
     if listen is not None:
@@ -171,19 +180,20 @@ def zenoh_config(
     return config
 
 
-def open_router(listen: Sequence[str] = (DEFAULT_ENDPOINT,), config_file: str | Path | None = None) -> zenoh.Session:
-    """A Zenoh session in router mode (what ``zenohd`` would be); close it when done."""
+def open_router(listen: Sequence[str] | None = (DEFAULT_ENDPOINT,), config_file: str | Path | None = None) -> zenoh.Session:
+    """A Zenoh session in router mode (what ``zenohd`` would be); close it when done.
+    ``listen`` None: the endpoints of ``config_file``, else :data:`DEFAULT_ENDPOINT`."""
     return zenoh.open(zenoh_config("router", connect=[], listen=listen, config_file=config_file))
 
 
 def run_router(
-    listen: Sequence[str] = (DEFAULT_ENDPOINT,), config_file: str | Path | None = None,
+    listen: Sequence[str] | None = (DEFAULT_ENDPOINT,), config_file: str | Path | None = None,
     stop: threading.Event | None = None,
 ) -> None:
     """Run a router (the ``router`` process) until ``stop`` is set or Ctrl-C."""
     stop = stop or threading.Event()
     with open_router(listen, config_file) as session:
-        log.info("router %s listening on %s", session.info.zid(), ", ".join(listen))
+        log.info("router %s listening on %s", session.info.zid(), ", ".join(listen or ["the configured endpoints"]))
         try:
             while not stop.wait(0.2):
                 pass
@@ -232,7 +242,7 @@ class ZenohBus(SessionBase):
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
         self._delivery: threading.Thread | None = None
         if config is None:
-            config = zenoh_config(mode, connect, listen, config_file)
+            config = zenoh_config(mode, connect, listen, config_file, process=self.process)
         try:
             self.session = zenoh.open(config)
         except zenoh.ZError as e:
