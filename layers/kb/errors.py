@@ -67,7 +67,7 @@ def _index(path: str, mtime: float) -> tuple[tuple[Key, int], ...]:
     """(key path, line) for every header and key line of a TOML file."""
     try:
         lines = Path(path).read_text(encoding="utf-8").splitlines()
-    except OSError:
+    except (OSError, UnicodeDecodeError):
         return ()
     out: list[tuple[Key, int]] = []
     table: Key = ()

@@ -101,9 +101,9 @@ def scenarios(environ=os.environ) -> list[Found]:
             head = d / "scenario.toml"
             if head.is_file():
                 try:
-                    description = str(tomllib.loads(head.read_text(encoding="utf-8")).get("scenario", {})
-                                      .get("description", ""))
-                except (OSError, tomllib.TOMLDecodeError):
+                    table = tomllib.loads(head.read_text(encoding="utf-8")).get("scenario", {})
+                    description = str(table.get("description", "")) if isinstance(table, dict) else ""
+                except (OSError, UnicodeDecodeError, tomllib.TOMLDecodeError):
                     description = "(scenario.toml does not parse: run layers kb check)"
             seen[d.name] = Found(d.name, d, description)
     return sorted(seen.values(), key=lambda f: f.name)

@@ -73,6 +73,10 @@ def _read(path: Path) -> dict:
         text = path.read_text(encoding="utf-8")
     except OSError as e:
         raise KbError(path, None, f"cannot read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        line = e.object[:e.start].count(b"\n") + 1
+        raise KbError(path, None, f"not UTF-8 text: byte 0x{e.object[e.start]:02x} at offset {e.start}, "
+                      "expected a TOML file in UTF-8", line=line) from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:

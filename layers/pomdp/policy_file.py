@@ -65,7 +65,10 @@ from __future__ import annotations
 import json
 import logging
 import xml.etree.ElementTree as ET
+import struct
+import tokenize
 import zipfile
+import zlib
 from os import PathLike
 from pathlib import Path
 from typing import Any, Sequence
@@ -83,6 +86,15 @@ FORMAT = "layers-alpha-policy"
 HIERARCHICAL_FORMAT = "layers-hierarchical-policy"
 VERSION = 1
 _ZIP_MAGIC = b"PK\x03\x04"
+
+
+_BROKEN = (OSError, ValueError, EOFError, KeyError, zipfile.BadZipFile, zlib.error, NotImplementedError,
+           MemoryError, struct.error, SyntaxError, tokenize.TokenError)
+"""What numpy and zipfile raise on a cut or corrupted archive: a bad CRC (BadZipFile), a cut
+deflate stream (zlib.error), a seek before the start (OSError), a member the directory lists but
+the file lacks (KeyError), an unknown compression method (NotImplementedError), an array header
+whose shape does not fit in memory (MemoryError, ValueError), an array header that is not a
+Python literal (SyntaxError, or tokenize.TokenError from numpy's fallback header parser) ..."""
 
 
 class PolicyFileError(ValueError):
@@ -154,12 +166,20 @@ def _arrays(path: str | PathLike) -> dict[str, np.ndarray]:
         archive = np.load(path, allow_pickle=False)
     except FileNotFoundError:
         raise
-    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as exc:
-        raise PolicyFileError(path, "file", f"not a layers policy archive ({exc})") from None
+    except _BROKEN as exc:
+        raise PolicyFileError(path, "file", f"not a layers policy archive ({str(exc) or type(exc).__name__})") from None
     if not isinstance(archive, np.lib.npyio.NpzFile):
         raise PolicyFileError(path, "file", "a single .npy array, expected a .npz archive of vectors, actions and meta")
     with archive:
-        return {k: archive[k] for k in archive.files}
+        name = None
+        try:
+            arrays = {}
+            for name in archive.files:   # each member is read (and decompressed) here, not by np.load
+                arrays[name] = archive[name]
+            return arrays
+        except _BROKEN as exc:
+            raise PolicyFileError(path, f"arrays.{name}", f"cannot be read ({str(exc) or type(exc).__name__}): "
+                                  "the archive is cut short or corrupted") from None
 
 
 def _require(path: str | PathLike, arrays: dict[str, np.ndarray], names: Sequence[str]) -> None:
@@ -486,7 +506,7 @@ def is_hierarchical(path: str | PathLike) -> bool:
     try:
         with zipfile.ZipFile(path) as z, z.open("meta.npy") as f:
             raw = np.lib.format.read_array(f, allow_pickle=False)
-    except (KeyError, OSError, ValueError, zipfile.BadZipFile):
+    except _BROKEN:
         return False
     try:
         return raw.ndim == 0 and json.loads(str(raw)).get("format") == HIERARCHICAL_FORMAT

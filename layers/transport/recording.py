@@ -39,7 +39,7 @@ from mcap.records import Channel, Message as McapMessage, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from layers.transport import codec, registry
+from layers.transport import codec, keyexpr, registry
 from layers.transport.messages import Clock, Message
 
 log = logging.getLogger(__name__)
@@ -178,6 +178,14 @@ class RecordingError(ValueError):
         super().__init__(f"{path}: {problem}")
 
 
+MALFORMED = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError, OSError, KeyError, IndexError)
+"""What the mcap reader raises on a cut or corrupted file: its own McapError, but also, from
+deeper down, struct.error (a record cut short), OSError (a seek before the start of a file
+shorter than the footer), UnicodeDecodeError (a corrupted string), KeyError (a message of an
+undeclared channel) ... Each is caught where the file is read and becomes a RecordingError or
+the linear recovery; a RecordingError of ours (a ValueError) is re-raised as it is."""
+
+
 def read_recording(path: str | Path) -> tuple[str, list[tuple[int, str, bytes]]]:
     """The namespace and the ``(log_time_ns, relative_key, data)`` of every message, in order.
 
@@ -189,14 +197,32 @@ def read_recording(path: str | Path) -> tuple[str, list[tuple[int, str, bytes]]]
         raise RecordingError(path, "no such file")
     try:
         namespace, rows = _read_indexed(path)
-    except McapError as e:
-        log.warning("%s: no valid summary (%s); recovering what was written", path, e)
+    except RecordingError:
+        raise
+    except MALFORMED as e:
+        log.warning("%s: no valid summary (%s); recovering what was written", path, str(e) or type(e).__name__)
         meta, rows = _read_linear(path)
         namespace = (meta or {}).get("namespace")
     if namespace is None:
         raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
+    try:
+        registry.check_namespace(namespace)
+    except ValueError as e:
+        raise RecordingError(path, f"metadata '{METADATA_NAME}': namespace: {e}") from None
     rows.sort(key=lambda r: (r[0], r[1]))
-    return namespace, [(t, registry.relative_key(namespace, topic), data) for t, _, topic, data in rows]
+    return namespace, [(t, _relative(path, namespace, topic), data) for t, _, topic, data in rows]
+
+
+def _relative(path: Path, namespace: str, topic: str) -> str:
+    """The key of ``topic`` relative to ``namespace``, which must be a key of the registry."""
+    try:
+        key = registry.relative_key(namespace, topic)
+        registry.stream_for(key)
+    except ValueError as e:
+        raise RecordingError(path, f"channel '{topic}': {e}") from None
+    if not keyexpr.is_concrete(key):
+        raise RecordingError(path, f"channel '{topic}': a topic must be a concrete key, not an expression")
+    return key
 
 
 def _check_channel(path: Path, channel) -> None:
@@ -213,7 +239,7 @@ def run_metadata(path: str | Path) -> dict[str, str]:
     try:
         with open(path, "rb") as f:
             meta = _layers_metadata(make_reader(f).iter_metadata())
-    except McapError:
+    except MALFORMED:
         meta = _read_linear(path, messages=False)[0]
     if meta is None:
         raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
@@ -245,15 +271,20 @@ def _read_linear(path: Path, messages: bool = True) -> tuple[dict[str, str] | No
     meta = None
     channels: dict[int, Channel] = {}
     rows = []
-    with open(path, "rb") as f:
+    try:
+        f = open(path, "rb")
+    except OSError as e:
+        raise RecordingError(path, f"cannot read: {e.strerror}") from None
+    with f:
         records = StreamReader(f, validate_crcs=True).records
         while True:
             try:
                 record = next(records)
             except StopIteration:
                 break
-            except (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError) as e:
-                log.warning("%s: stopped at an incomplete record after %d messages (%s)", path, len(rows), e)
+            except MALFORMED as e:
+                log.warning("%s: stopped at an incomplete record after %d messages (%s)", path, len(rows),
+                            str(e) or type(e).__name__)
                 break
             if isinstance(record, Metadata) and record.name == METADATA_NAME:
                 meta = dict(record.metadata)
@@ -307,7 +338,7 @@ def recording_info(path: str | Path) -> RecordingInfo:
             summary = reader.get_summary()
             namespace = next((m.metadata.get("namespace") for m in reader.iter_metadata()
                               if m.name == METADATA_NAME), None)
-    except McapError:
+    except MALFORMED:
         summary = None
     if summary is None or summary.statistics is None:
         namespace, rows = read_recording(path)
@@ -321,6 +352,13 @@ def recording_info(path: str | Path) -> RecordingInfo:
                              run=run_metadata(path))
     if namespace is None:
         raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
+    try:
+        registry.check_namespace(namespace)
+    except ValueError as e:
+        raise RecordingError(path, f"metadata '{METADATA_NAME}': namespace: {e}") from None
+    for channel in summary.channels.values():
+        _check_channel(path, channel)
+        _relative(path, namespace, channel.topic)
     stats = summary.statistics
     channels = tuple(sorted(
         (ChannelInfo(c.topic, summary.schemas[c.schema_id].name if c.schema_id in summary.schemas else "",
