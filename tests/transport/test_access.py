@@ -124,3 +124,16 @@ def test_resolve_paths_leaves_absolute_paths(tmp_path):
     c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps("/etc/ca.pem"))
     resolve_paths(c, tmp_path)
     assert json.loads(c.get_json("transport/link/tls/root_ca_certificate")) == "/etc/ca.pem"
+
+
+def test_layers_secure_writes_a_folder_that_configures_every_process(tmp_path):
+    from layers.transport.access import write_secure_dir
+
+    config = write_secure_dir(tmp_path / "sec")
+    users = read_dictionary(tmp_path / "sec" / "users.txt")
+    assert set(users) == set(USERS)
+    for name in ("ca.pem", "router.pem", "router-key.pem"):
+        assert (tmp_path / "sec" / "certs" / name).read_text().startswith("-----BEGIN")
+    c = zenoh_config("client", config_file=config, process="sequencer")
+    assert json.loads(c.get_json("transport/auth/usrpwd/password")) == users["sequencer"]
+    assert json.loads(c.get_json("transport/link/tls/root_ca_certificate")) == str(tmp_path / "sec" / "certs" / "ca.pem")
