@@ -1,7 +1,7 @@
 """Soak run (issue 14, item 5; a script, not a CI test): the distributed system under a seeded
 fault plan for a long simulated time, beside the same run without faults.
 
-Two ``layers launch waiter --rate max --record ... --json`` runs of ``--minutes`` simulated
+Two ``layers launch waiter --rate 4 --record ... --json`` runs of ``--minutes`` simulated
 minutes (default 60) with the same ``--seed``: one with a plan written here (``[random]``: a
 seeded fault every ``--every`` simulated seconds, default 60, of every link kind and of ``kill``
 and ``pause`` on the filter, reasoner, sequencer and recognisers: layers/faults/plan.py), one
@@ -20,7 +20,15 @@ without. For each it reports:
 - **scores**: ``layers report --json`` on each recording (layers.experiment's scoring from the
   ground truth), side by side.
 
-    python benchmarks/soak.py [--minutes 60] [--every 60] [--seed 3] [--out soak-out] [--no-baseline]
+    python benchmarks/soak.py [--minutes 60] [--rate 4] [--every 60] [--seed 3] [--out soak-out] [--no-baseline]
+
+Why ``--rate 4`` and not ``max``: at ``--rate max`` the simulator publishes tick t+1 only once the
+belief (and sequencer status) of tick t has arrived, and the filter's belief of tick t waits for
+every measurement stream up to t. A ``delay`` or ``reorder`` fault on a measurement holds the
+payload of tick t until the simulator publishes a later one, which it does not: each tick then
+waits the simulator's belief timeout (30 s of wall time), so a 6-second reorder window costs an
+hour (seen at t = 270 s with seed 3: ``reorder control/force_torque``). At a fixed rate the
+simulator does not wait, and every fault kind can fire.
 
 Every process is started by launch in its own process group; launch kills them on every exit
 path, and this script kills launch's group if it overruns ``--timeout``. Loopback only.
@@ -126,10 +134,11 @@ class Sampler(threading.Thread):
 
 
 # -- one run ----------------------------------------------------------------------------------------
-def launch(out: Path, minutes: float, seed: int, plan: Path | None, timeout_s: float, sample_s: float) -> dict:
+def launch(out: Path, minutes: float, seed: int, plan: Path | None, timeout_s: float, sample_s: float,
+           rate: str) -> dict:
     """One launch, its summary, its memory samples and the wall time it took."""
     record = out / "run.mcap"
-    argv = [sys.executable, "-P", "-m", "layers.cli", "launch", "waiter", "--minutes", f"{minutes:g}", "--rate", "max",
+    argv = [sys.executable, "-P", "-m", "layers.cli", "launch", "waiter", "--minutes", f"{minutes:g}", "--rate", rate,
             "--seed", str(seed), "--record", str(record), "--log-dir", str(out / "logs"), "--json",
             "--timeout", f"{timeout_s:g}"]
     if plan is not None:
@@ -245,8 +254,8 @@ def scores(record: Path, out: Path) -> dict:
 
 def one(name: str, out: Path, args, plan: Path | None) -> dict:
     out.mkdir(parents=True, exist_ok=True)
-    print(f"[{name}] launching {args.minutes:g} simulated minutes at --rate max ...", flush=True)
-    run = launch(out, args.minutes, args.seed, plan, args.timeout, args.sample_s)
+    print(f"[{name}] launching {args.minutes:g} simulated minutes at --rate {args.rate} ...", flush=True)
+    run = launch(out, args.minutes, args.seed, plan, args.timeout, args.sample_s, args.rate)
     s = run["summary"]
     result = {"wall_s": round(run["wall_s"], 1), "exit": run["exit"], "ended": s.get("ended"),
               "simulated_s": s.get("simulated_s"), "real_time_factor": s.get("real_time_factor"),
@@ -312,6 +321,8 @@ def report(runs: dict[str, dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=60.0, help="simulated minutes per run (default: %(default)s)")
+    p.add_argument("--rate", default="4", help="the simulator's --rate (default: %(default)s; see the module "
+                   "docstring for why not max)")
     p.add_argument("--every", type=float, default=60.0, help="simulated seconds between faults (default: %(default)s)")
     p.add_argument("--seed", type=int, default=3, help="the run's and the plan's seed (default: %(default)s)")
     p.add_argument("--out", default="soak-out", help="folder for recordings, logs and soak.json (default: %(default)s)")

@@ -78,8 +78,10 @@ def _intrude(config: Path, endpoint: str, tmp: Path) -> dict:
         except SessionError:
             out[what] = "refused"
         else:
-            bus.publish(GOAL_KEY, _goal(f"intruder-{what.replace(' ', '-')}"))
-            bus.close()
+            try:
+                bus.publish(GOAL_KEY, _goal(f"intruder-{what.replace(' ', '-')}"))
+            finally:
+                bus.close()
             out[what] = "opened"
     try:
         bus = _open(config, endpoint.replace("tls/", "tcp/"), "sequencer")
