@@ -62,6 +62,7 @@ def report_entry(summary: dict) -> dict:
 
 def cmd_report(args: argparse.Namespace) -> int:
     from layers.experiment import plots, tables, trace as trace_mod
+    from layers.experiment.belief import score_beliefs
     from layers.experiment.score import score
     from layers.transport.recording import RecordingError, read_recording, run_metadata
 
@@ -70,24 +71,28 @@ def cmd_report(args: argparse.Namespace) -> int:
         run = run_metadata(args.file)
     except RecordingError as e:
         raise CommandError(str(e)) from None
-    trace = trace_mod.from_rows(rows, run=run)
+    trace = trace_mod.from_rows(rows, keys=trace_mod.BELIEF_KEYS, run=run)
     if not trace.intents:
         raise CommandError(f"{args.file}: no sim/truth/intent messages: a recording of a simulated run is needed "
                            "(the score is computed from the simulator's ground truth)")
     s = score(trace)
+    scenario = args.scenario or run.get("scenario") or "waiter"
+    belief = score_beliefs(trace, _feature_filters(scenario)) if trace.beliefs else None
     entry = report_entry(s.summary())
+    if belief is not None:
+        entry["belief"] = belief.summary()
     out = Path(args.out) if args.out else Path(args.file).with_suffix("").with_name(Path(args.file).stem + "-report")
     out.mkdir(parents=True, exist_ok=True)
     name = run.get("controller", "run")
     md = "\n\n".join([f"# {args.file}", ", ".join(f"{k} {v}" for k, v in run.items()),
                       tables.summary_markdown({"controllers": {name: entry}}),
                       tables.req_perf_markdown(s.table, f"{tables.LABELS.get(name, name)}: requested x performed"),
-                      _people_markdown(s)])
+                      _people_markdown(s)] + ([_belief_markdown(belief)] if belief is not None else []))
     (out / "score.md").write_text(md + "\n")
     (out / "summary.csv").write_text(tables.summary_csv({"controllers": {name: entry}}))
     (out / "table.csv").write_text(tables.req_perf_csv({name: s.table}))
-    _save(plots.timeline(trace, s), out / "timeline.png")
-    cells, nodes = _map(args.scenario or run.get("scenario") or "waiter")
+    _save(plots.timeline(trace, s, belief=belief), out / "timeline.png")
+    cells, nodes = _map(scenario)
     _save(plots.path_map(trace, cells, nodes, (8.0, 6.0)), out / "map.png")
     if args.json:
         print(json.dumps(entry))
@@ -95,6 +100,17 @@ def cmd_report(args: argparse.Namespace) -> int:
         print(md)
         print(f"\nwritten: {out}/score.md, summary.csv, table.csv, timeline.png, map.png")
     return 0
+
+
+def _belief_markdown(b) -> str:
+    """The belief's score (layers.experiment.belief) as a short table."""
+    def pct(x):
+        return "-" if x is None else f"{x:.1%}"
+    rows = [("ticks scored", str(b.ticks)), ("log loss of the true state (nats)", f"{b.log_loss:.3f}"),
+            ("top state is the true one", pct(b.top1)), ("top state consistent with the true intent", pct(b.consistent)),
+            ("wants one table, belief says the other", pct(b.other_table)),
+            ("nobody there, belief says so", pct(b.absent_detected))]
+    return "\n".join(["| the belief against the truth | |", "|---|---|"] + [f"| {k} | {v} |" for k, v in rows])
 
 
 def _people_markdown(s) -> str:
@@ -131,6 +147,7 @@ def _save(fig, path: Path) -> None:
 
 def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
     from layers.controllers import available
+    from layers.runtime.vocabulary import SPEECH_BACKENDS
 
     p.add_argument("--controllers", default=",".join(available()), metavar="A,B,...",
                    help="controllers to compare (default: %(default)s)")
@@ -144,6 +161,9 @@ def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
                    help="memory: every layer in one process, deterministic; zenoh: the distributed processes "
                         "(layers launch) over a router (default: %(default)s)")
     p.add_argument("--world", default=None, metavar="NAME", help="the kb's world variant (default: the kb's default)")
+    p.add_argument("--speech-backend", choices=SPEECH_BACKENDS, default=None,
+                   help="the speech recogniser of every run: calibrated (the generative model, default) or "
+                        "sphinx (PocketSphinx on synthesised speech: pip install '.[asr]', apt-get install espeak-ng)")
     p.add_argument("--sweep", choices=("world",), default=None,
                    help="world: run every world variant of the kb and plot correct/incorrect against them")
     p.add_argument("--out", metavar="DIR", default=None, help="write tables (markdown, CSV) and plots (PNG) here")
@@ -220,7 +240,8 @@ def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
 def _specs(args, controllers, world):
     from layers.experiment.memory import RunSpec
 
-    return [RunSpec(scenario="waiter", controller=c, seed=seed, minutes=args.minutes, world=world)
+    return [RunSpec(scenario="waiter", controller=c, seed=seed, minutes=args.minutes, world=world,
+                    speech_backend=args.speech_backend)
             for c in controllers for seed in range(args.first_seed, args.first_seed + args.seeds)]
 
 
@@ -297,7 +318,8 @@ def _experiment(args, controllers, world, label) -> tuple[dict, list[dict]]:
         entry["wall_s"] = sum(r["wall_s"] for r in mine)
         entry["real_time_factor"] = (sum(r["summary"]["minutes"] for r in mine) * 60 / entry["wall_s"]
                                      if entry["wall_s"] > 0 else None)
-    result.update({"scenario": "waiter", "world": world, "bus": args.bus, "minutes": args.minutes,
+    result.update({"scenario": "waiter", "world": world, "speech_backend": args.speech_backend or "calibrated",
+                   "bus": args.bus, "minutes": args.minutes,
                    "seeds": list(range(args.first_seed, args.first_seed + args.seeds)), "wall_s": wall,
                    "jobs": args.jobs})
     problems = {f"{r['controller']} seed {r['seed']}": r["rejected"] for r in runs if r["rejected"]}
@@ -358,7 +380,8 @@ def cmd_experiment_waiter(args: argparse.Namespace) -> int:
 def _markdown(result: dict) -> str:
     from layers.experiment import tables
 
-    head = (f"waiter, world {result['world'] or 'default'}, bus {result['bus']}: {len(result['seeds'])} seeds x "
+    head = (f"waiter, world {result['world'] or 'default'}, speech {result.get('speech_backend', 'calibrated')}, "
+            f"bus {result['bus']}: {len(result['seeds'])} seeds x "
             f"{result['minutes']:g} simulated minutes per controller; counts per 30 simulated minutes "
             f"(mean ± 95 % CI); wall {result['wall_s']:.0f} s with {result['jobs']} job(s)")
     parts = [head, "", tables.summary_markdown(result)]

@@ -12,10 +12,16 @@ from layers.experiment.score import score
 
 @pytest.fixture(scope="module")
 def recorded(tmp_path_factory):
-    """One minute of fpomdp on MemoryBus, recorded."""
+    """One minute of fpomdp on MemoryBus, recorded; its decisions' and its belief's scores."""
+    from layers import kb
+    from layers.experiment.belief import score_beliefs
+    from layers.experiment.trace import BELIEF_KEYS
+    from layers.filter import features
+
     path = tmp_path_factory.mktemp("rec") / "run.mcap"
-    result = run(RunSpec(controller="fpomdp", seed=1, minutes=1.0), record=path)
-    return path, score(result.trace).summary()
+    result = run(RunSpec(controller="fpomdp", seed=1, minutes=1.0), keys=BELIEF_KEYS, record=path)
+    belief = score_beliefs(result.trace, features.build(kb.load(kb.find("waiter"))))
+    return path, {**score(result.trace).summary(), "belief": belief.summary()}
 
 
 def test_report_scores_a_recording_as_the_run_scored_itself(recorded, tmp_path, capsys):
@@ -25,6 +31,7 @@ def test_report_scores_a_recording_as_the_run_scored_itself(recorded, tmp_path, 
     for k in ("correct", "incorrect", "reassurance", "served", "unserved", "table"):
         assert entry[k] == summary[k], k
     assert entry["runs"] == 1 and entry["correct_ci95"] is None
+    assert entry["belief"] == summary["belief"] and entry["belief"]["ticks"] == 1200
     assert {p.name for p in (tmp_path / "rep").iterdir()} >= {"score.md", "summary.csv", "table.csv",
                                                               "timeline.png", "map.png"}
     assert (tmp_path / "rep" / "timeline.png").stat().st_size > 10_000
@@ -57,3 +64,27 @@ def test_the_experiment_command_is_repeatable_per_seed(tmp_path, capsys):
 def test_unknown_controller_is_a_clear_error(capsys):
     assert main(["experiment", "waiter", "--controllers", "fpomdb"]) == 2
     assert "unknown controller 'fpomdb'; did you mean 'fpomdp'" in capsys.readouterr().err
+
+
+def test_the_experiment_runs_the_real_recogniser_when_asked(tmp_path, capsys):
+    """``--speech-backend sphinx``: every run's speech process decodes synthesised audio (its
+    reports are PocketSphinx's, not the calibrated model's), and the result says so."""
+    import shutil
+
+    pytest.importorskip("pocketsphinx", reason="the sphinx backend needs pip install '.[asr]'")
+    if shutil.which("espeak-ng") is None:
+        pytest.skip("the sphinx backend needs espeak-ng (apt-get install espeak-ng)")
+    from layers.transport.recording import read_recording, run_metadata
+
+    reports = {}
+    for backend in ("calibrated", "sphinx"):
+        argv = ["experiment", "waiter", "--controllers", "fpomdp", "--minutes", "0.25", "--seeds", "1",
+                "--speech-backend", backend, "--json", "--no-progress", "--record", str(tmp_path / backend)]
+        assert main(argv) == 0
+        assert json.loads(capsys.readouterr().out)["speech_backend"] == backend
+        record = tmp_path / backend / "fpomdp-seed0.mcap"
+        assert run_metadata(record)["speech_backend"] == backend
+        _, rows = read_recording(record)
+        reports[backend] = [data for _, key, data in rows if key == "control/speech"]
+    assert len(reports["sphinx"]) == len(reports["calibrated"]) > 0
+    assert reports["sphinx"] != reports["calibrated"]
