@@ -8,8 +8,8 @@ certificate made now, a random password per process). While it runs:
   speaks plain TCP, and one of a user the dictionary does not know cannot open at all;
 - a session authenticated as ``speech`` (a real identity, the wrong one) publishes skill goals,
   a wildcard put over every key, a belief and a decision: the router drops them all;
-- a session authenticated as ``sequencer`` publishes one goal, which the simulator answers
-  (the control: the same goal from the right identity does reach it).
+- first, a session authenticated as ``sequencer`` publishes one goal, which the simulator
+  answers (the control: the same goal from the right identity does reach it).
 
 Every outcome is asserted from the recording and the launch's summary.
 """
@@ -28,9 +28,9 @@ from pathlib import Path
 import pytest
 
 from layers.transport.access import read_dictionary, write_secure_dir
-from layers.transport.messages import Belief, Decision, SkillGoal
+from layers.transport.messages import Belief, Clock, Decision, SkillGoal, SkillStatus
 from layers.transport.recording import read_recording
-from layers.transport.zenoh_bus import SessionError, ZenohBus
+from layers.transport.zenoh_bus import SessionError, ZenohBus, wait_for
 from tests.conftest import REPO
 from tests.integration.conftest import assert_gone, _pgid
 from tests.runtime.conftest import children_of
@@ -62,6 +62,15 @@ def _intrude(config: Path, endpoint: str, tmp: Path) -> dict:
     """Every attempt of the module docstring; what each achieved."""
     users = read_dictionary(config.parent / "users.txt")
     out: dict[str, str] = {}
+    with _open(config, endpoint, "sequencer") as sequencer:   # the control: the right identity, first
+        answered, clocks = [], []
+        sequencer.subscribe("clock", Clock, clocks.append)   # the simulator is alive before it subscribes:
+        wait_for(lambda: bool(clocks), 20.0)                  # once it ticks, it has subscribed to goals
+        sequencer.subscribe(f"control/skill/{SKILL}/status", SkillStatus,
+                            lambda m: answered.append(m) if m.goal_id == "control-sequencer" else None)
+        sequencer.publish(GOAL_KEY, _goal("control-sequencer"))
+        wait_for(lambda: bool(answered), 20.0)
+    out["control"] = "answered" if answered else "no answer"
     wrong_pw = tmp / "wrong-users.txt"
     wrong_pw.write_text(f"sequencer:{users['sequencer']}x\n")
     refused = {
@@ -99,9 +108,6 @@ def _intrude(config: Path, endpoint: str, tmp: Path) -> dict:
             speech.publish("reasoner/decision", Decision(stamp_ns=10**18 + i, action="intruder", value=1.0,
                                                          belief_stamp_ns=0))
             time.sleep(0.05)
-    with _open(config, endpoint, "sequencer") as sequencer:   # the control: the right identity
-        sequencer.publish(GOAL_KEY, _goal("control-sequencer"))
-        time.sleep(1.0)
     return out
 
 
@@ -112,7 +118,7 @@ def secured(tmp_path_factory):
     config = write_secure_dir(tmp / "secure")
     record = tmp / "run.mcap"
     p = subprocess.Popen(
-        [sys.executable, "-m", "layers.cli", "launch", "waiter", "--minutes", "1", "--rate", "4",
+        [sys.executable, "-m", "layers.cli", "launch", "waiter", "--minutes", "2", "--rate", "4",
          "--zenoh-config", str(config), "--record", str(record), "--log-dir", str(tmp / "logs")],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, stdin=subprocess.DEVNULL, start_new_session=True)
     groups = {p.pid}
@@ -153,8 +159,8 @@ def secured(tmp_path_factory):
 
 def test_sessions_that_do_not_authenticate_are_refused(secured):
     _, outcomes, _, _ = secured
-    assert outcomes == {"no credentials": "refused", "wrong password": "refused", "unknown user": "refused",
-                        "plain tcp": "refused"}
+    assert outcomes == {"control": "answered", "no credentials": "refused", "wrong password": "refused",
+                        "unknown user": "refused", "plain tcp": "refused"}
 
 
 def test_the_wrong_identity_cannot_drive_the_robot_and_the_right_one_can(secured):
@@ -174,8 +180,8 @@ def test_the_wrong_identity_cannot_drive_the_robot_and_the_right_one_can(secured
 
 def test_the_system_keeps_running(secured):
     summary, _, record, _ = secured
-    assert summary.startswith("1.00 simulated minutes") and "event:" not in summary   # no process died
+    assert summary.startswith("2.00 simulated minutes") and "event:" not in summary   # no process died
     clocks = [json.loads(d)["stamp_ns"] for _, k, d in read_recording(record)[1] if k == "clock"]
-    assert clocks[-1] >= 59 * 10**9
+    assert clocks[-1] >= 119 * 10**9
     executed = [json.loads(d) for _, k, d in read_recording(record)[1] if k == "sequencer/executed"]
     assert len(executed) >= 10          # the sequencer kept running programs, goals kept flowing
