@@ -23,16 +23,18 @@
 The recognisers are not run here: ``sim/truth/utterance`` and ``sim/truth/gesture`` carry what
 :mod:`sim.recognizer_node` needs to produce ``control/speech`` and ``control/activity``.
 
-:meth:`SimNode.run` paces the ticks: ``--rate R`` keeps simulated time at R x the wall clock
-(the only wall-clock use besides transport timeouts); ``--rate max`` runs as fast as it can but
-never outruns its consumers: after each tick it waits for the ``filter/belief`` (or the filter's
+:meth:`SimNode.run` paces the ticks: ``--rate R`` keeps simulated time at most at R x the wall
+clock (the only wall-clock use besides transport timeouts), ``--rate max`` runs as fast as it can,
+and at either it never outruns its consumers (:func:`layers.clock.lockstep`: at every rate but
+real time, ``--rate 1``, where the simulator runs free as the world does): after each tick it
+waits for the ``filter/belief`` (or the filter's
 ``filter/features``, which comes just before it: a lost belief does not stall the run) and the
 ``sequencer/status`` stamped with that tick's clock (the sequencer ends every tick with one,
 after the tick's skill goals), each unless its process is not alive, at most
 ``belief_timeout_s`` wall seconds in all (a timeout is counted in :attr:`SimNode.belief_timeouts`
 and in the bus diagnostics as ``filter/belief: belief wait timeout`` or ``sequencer/status:
 ...``). So a goal decided at tick T is taken at T + 1 whatever the wall-clock speed, and a run
-at ``--rate max`` does what the same run at ``--rate 1`` does. A simulator started in a running system (a restart) resumes at its consumers' latest tick
+at ``--rate 4`` or ``--rate max`` is one run, only faster or slower. A simulator started in a running system (a restart) resumes at its consumers' latest tick
 (:meth:`SimNode._resume`). ``--minutes M`` ends the run: :meth:`step`
 returns False once M simulated minutes have passed, and :meth:`run` returns.
 """
@@ -51,6 +53,7 @@ import time
 
 import numpy as np
 
+from layers import clock
 from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as Status
 from layers.kb import Scenario, find, load
 from layers.transport import keyexpr, registry
@@ -107,6 +110,7 @@ class SimNode(Driver):
         self.layout, self.seed, self.rate = layout, seed, rate
         self.end_ns = None if minutes is None else int(round(minutes * 60e9))
         self.belief_timeout_s = belief_timeout_s
+        self.lockstep = clock.lockstep(rate)
         self.world: World | None = None
         self.server: SkillServer | None = None
         self.bus: Bus | None = None
@@ -305,7 +309,8 @@ class SimNode(Driver):
                 self._cond.wait(min(left, 0.05))
 
     def run(self, bus: Bus, stop: threading.Event) -> None:
-        """Start, tick at ``rate`` (or as fast as the filter follows) until done or stopped, close."""
+        """Start, tick at most at ``rate`` and (:attr:`lockstep`) no faster than the consumers
+        answer, until done or stopped, close."""
         self.start(bus)
         dt_s = 1.0 / self.config.tick_hz
         try:
@@ -314,12 +319,13 @@ class SimNode(Driver):
                 more = self.step()
                 k += 1
                 if not more:
-                    if self.rate is None:  # the last tick is answered too, so a run ends the same way
+                    if self.lockstep:  # the last tick is answered too, so a run ends the same way
                         self.wait_for_consumers(self.clock_ns, stop)
                     log.info("sim: %.1f s of simulated time done", self.clock_ns * 1e-9)
                     break
-                if self.rate is None:
+                if self.lockstep:
                     self.wait_for_consumers(self.clock_ns, stop)
+                if self.rate is None:
                     continue
                 delay = t0 + k * dt_s / self.rate - time.monotonic()
                 if delay > 0:
@@ -346,7 +352,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     ``layers run sim --scenario waiter --rate max --minutes 5``."""
     parser.add_argument("--gui", action="store_true", help="open PyBullet's window")
     parser.add_argument("--belief-timeout", type=float, default=BELIEF_TIMEOUT_S, metavar="S",
-                        help="at --rate max, wall seconds to wait for the filter's belief (default %(default)s)")
+                        help="wall seconds to wait for a tick's belief and sequencer status before going on without "
+                             "them (a watchdog; every rate but 1; default %(default)s)")
 
 
 def load_scenario(name: str) -> Scenario:

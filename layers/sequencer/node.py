@@ -8,8 +8,9 @@
   for the belief (``fsm``: the feature state) stamped with it, so it decides on the belief of
   that tick whatever the order of arrival (a newer clock runs a waiting tick first);
 - queries ``reasoner/decide`` with the latest belief each time a program has finished
-  (``--decide-timeout`` wall seconds, :data:`WATCHDOG_S` at ``--rate max``, where the simulator
-  waits for the sequencer anyway; no answer: the safe action, then ask again);
+  (``--decide-timeout`` wall seconds; :data:`WATCHDOG_S` when the clock's rate says the simulator
+  waits for the sequencer anyway, :func:`layers.clock.lockstep`: every rate but real time; no
+  answer: the safe action, then ask again);
 - publishes ``control/skill/{skill}/goal`` (a cancel is the goal's id with ``cancel=True`` and
   the reason in ``params["reason"]``) and every finished action on ``sequencer/executed`` as
   they happen, and at the end of each tick, on ``sequencer/status``, every node state change of
@@ -30,7 +31,7 @@ import logging
 from pathlib import Path
 from typing import Mapping
 
-from layers import controllers
+from layers import clock, controllers
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
 from layers.sequencer.program import Program, StartGoal
 from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
@@ -46,10 +47,10 @@ SKILL_SERVER = "sim"
 """The process that serves the skills: when it goes away, the decided program is halted (the safe
 action runs, then the sequencer asks again once the clock goes on)."""
 WATCHDOG_S = 30.0
-"""At ``--rate max`` (a clock with rate 0) the simulator waits for this tick's status, so a slow
-reasoner (a loaded machine) only slows the run: the decide query waits this long, a watchdog for
-a reasoner that is alive but hung, not ``--decide-timeout``, which would make the decision depend
-on the wall clock."""
+"""In lockstep (a clock whose rate is not real time, :func:`layers.clock.lockstep`) the simulator
+waits for this tick's status, so a slow reasoner (a loaded machine) only slows the run: the decide
+query waits this long, a watchdog for a reasoner that is alive but hung, not ``--decide-timeout``,
+which would make the decision depend on the wall clock."""
 
 
 class SequencerNode(Node):
@@ -60,7 +61,7 @@ class SequencerNode(Node):
     def __init__(self, executive: Executive, *, decide_timeout_s: float = DECIDE_TIMEOUT_S) -> None:
         self.executive = executive
         self.decide_timeout_s = decide_timeout_s
-        self.lockstep = False                # the clock says --rate max: wait for the reasoner
+        self.lockstep = False                # the clock says the simulator waits: so may the reasoner
         self.now_ns: int | None = None
         self.failed_queries: dict[str, int] = {}
         self._belief: Belief | None = None
@@ -123,7 +124,7 @@ class SequencerNode(Node):
         self._tick(now)
 
     def _on_clock(self, msg: Clock) -> None:
-        self.lockstep = msg.rate == 0.0
+        self.lockstep = clock.lockstep(msg.rate or None)
         if self.now_ns is not None and msg.stamp_ns <= self.now_ns:
             if msg.stamp_ns < self.now_ns:   # an equal stamp is the latched clock delivered again
                 log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)

@@ -1,8 +1,10 @@
 """The behaviour under faults (README, "Faults"): the whole system launched with a fault plan
 over a real router on the loopback, each outcome asserted from the recording.
 
-Two launches serve the module, at ``--rate 4`` (so that a process's start-up, a few wall
-seconds on a loaded machine, is some 10-20 simulated seconds):
+Two launches serve the module, at ``--rate 1``: the simulator runs free, as the world does,
+whatever a fault does to the processes (at any other rate it waits each tick for the filter and
+the sequencer, :func:`layers.clock.lockstep`, and a lost or corrupted measurement would stall the
+filter's tick until the simulator's watchdog):
 
 - ``links``: corrupted speech and localisation, duplicated activity, delayed force-torque, then
   speech and localisation silent for 25 s;
@@ -23,7 +25,7 @@ from layers.transport.recording import read_recording, recording_info
 from tests.integration.conftest import check_schemas, launch
 
 S = 1_000_000_000
-RATE = "4"                    # a process's start-up (a few wall seconds) is some 10-20 simulated seconds
+RATE = "1"
 STALE_BOUND_NS = S            # the sequencer's --stale-after default
 MANIPULATION = {"pick", "place", "goto_table_a", "goto_table_b"}
 
