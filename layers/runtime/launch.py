@@ -47,7 +47,10 @@ DEFAULT_NODES = ("filter", "reasoner", "sequencer", "speech", "activity", "viz",
 (the run in Foxglove's schemas) only when recording."""
 
 STARTUP_TIMEOUT_S = 120.0
-STOP_TIMEOUT_S = 3.0
+STOP_TIMEOUT_S = 5.0
+"""Wall seconds a process has to stop after SIGTERM before SIGKILL: longer than a process's own
+deadline (:data:`layers.runtime.process.EXIT_DEADLINE_S`), after which it logs where its threads
+are and exits by itself."""
 MAX_RESTARTS = 5
 
 
@@ -267,7 +270,7 @@ class Launch:
     def _wait_up(self, name: str) -> None:
         child = self.children[name]
         if name == "router":
-            ok = wait_port(self.port, 10.0, lambda: child.running and not self.stop.is_set())
+            ok = wait_port(self.port, STARTUP_TIMEOUT_S, lambda: child.running and not self.stop.is_set())
         else:
             ok = self.observer.wait_alive(name, STARTUP_TIMEOUT_S, child, self.stop)
         if self.stop.is_set():
@@ -387,6 +390,7 @@ class Launch:
 
     def summary(self) -> dict:
         o = self.observer
+        events = self.events + watchdog_events(o.diagnostics)
         sim_s = o.sim_s  # simulated time reached (the simulator starts at 0)
         span_s = o.sim_s - (o.sim_first_ns or 0) / 1e9 if o.sim_ns is not None else 0.0
         programs: dict[str, dict[str, int]] = {}
@@ -409,11 +413,24 @@ class Launch:
             "simulated_s": sim_s, "simulated_min": round(sim_s / 60, 4), "wall_s": round(self.wall_s, 3),
             "real_time_factor": round(span_s / self.wall_s, 3) if self.wall_s > 0 else None,
             "decisions": o.decisions, "programs": programs, "programs_total": sum(o.programs.values()),
-            "processes": per_process, "events": self.events,
+            "processes": per_process, "events": events,
             "faults": self.faults.log if self.faults is not None else [],
             "recording": str(self.options.record) if self.options.record else None,
             "log_dir": str(self.log_dir), "endpoint": self.endpoint,
         }
+
+
+WATCHDOG_REASONS = ("wait timeout", "watchdog")
+"""Rejection reasons that say a wall-clock watchdog fired: the simulator went on without a
+consumer's answer to a tick (``sim.node``), the sequencer without the reasoner's decision
+(``layers.sequencer.node``). In lockstep that is a process alive but hung, so a fault of the run."""
+
+
+def watchdog_events(diagnostics: dict[str, Diagnostics]) -> list[str]:
+    """One event per watchdog reason (:data:`WATCHDOG_REASONS`) in each process's last diagnostics."""
+    return [f"{name}: {label} ({n}x): a watchdog fired; the run did not wait for a hung process"
+            for name, d in sorted(diagnostics.items()) for label, n in sorted(d.rejected.items())
+            if any(r in label for r in WATCHDOG_REASONS)]
 
 
 def _count(per_key: dict[str, int]) -> int:

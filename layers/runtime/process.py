@@ -25,6 +25,7 @@ Zenoh's own log goes to stdout at level ``info`` with ``-v``
 from __future__ import annotations
 
 import ctypes
+import faulthandler
 import logging
 import os
 import signal
@@ -161,14 +162,18 @@ class Signals:
         self.deadline_s = deadline_s
         self._old: dict[int, object] = {}
         self._deadline: threading.Timer | None = None
+        self.signalled_at: float | None = None
+        """``time.monotonic()`` of the first signal, if one came."""
 
     def _handler(self, signum: int, _frame) -> None:
         log.info("received %s; stopping", signal.Signals(signum).name)
+        if self.signalled_at is None:
+            self.signalled_at = time.monotonic()
         self.stop.set()
         if self._deadline is None and self.deadline_s is not None:
             # a shutdown that hangs (a session closing while its router is already gone, as when
             # launch is SIGKILLed with everything it started) must not outlive the signal for long
-            self._deadline = threading.Timer(self.deadline_s, os._exit, args=(1,))
+            self._deadline = threading.Timer(self.deadline_s, _overdue, args=(self.deadline_s,))
             self._deadline.daemon = True
             self._deadline.start()
 
@@ -182,6 +187,14 @@ class Signals:
         if self.restore:
             for sig, old in self._old.items():
                 signal.signal(sig, old)
+
+
+def _overdue(deadline_s: float) -> None:
+    """The stop deadline passed: say where every thread is (to the process's log), exit 1."""
+    sys.stderr.write(f"process {os.getpid()}: not stopped {deadline_s:g} s after the signal; its threads:\n")
+    faulthandler.dump_traceback(file=sys.stderr, all_threads=True)
+    sys.stderr.flush()
+    os._exit(1)
 
 
 def run_process(node: Node, args, process: str | None = None, stop: threading.Event | None = None,
@@ -198,16 +211,33 @@ def run_process(node: Node, args, process: str | None = None, stop: threading.Ev
     die_with_parent()
     zenoh_bus.configure_log(bool(getattr(args, "verbose", False)))
     stop = stop or threading.Event()
-    with Signals(stop, restore_signals):
+    with Signals(stop, restore_signals) as signals:
         bus = zenoh_bus.open_bus(args, process, ordered=getattr(node, "ordered_delivery", True))
+        served = None
         try:
             FaultInjector(bus).attach()   # before the node publishes: the active faults are latched
             log.info("process '%s' running (namespace '%s')", process, bus.namespace)
             finished = serve(node, bus, stop, process)
+            served = time.monotonic()
         except NodeFailed as e:
             log.error("%s", e)
             return 1
         finally:
             bus.close()
-    log.info("process '%s' stopped", process)
+    _log_stop(process, signals.signalled_at, served, time.monotonic())
     return 0 if finished else 1
+
+
+SLOW_STOP_S = 1.0
+"""A stop that takes longer than this (signal to closed session) is logged as a warning with its
+phases, so that a process killed by ``layers launch`` for being slow says where the time went."""
+
+
+def _log_stop(process: str, signalled: float | None, served: float | None, closed: float) -> None:
+    if signalled is None or served is None:
+        log.info("process '%s' stopped", process)
+        return
+    total = closed - signalled
+    level = logging.WARNING if total > SLOW_STOP_S else logging.INFO
+    log.log(level, "process '%s' stopped %.2f s after the signal (the node %.2f s, closing the session %.2f s)",
+            process, total, served - signalled, closed - served)

@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import time
 from pathlib import Path
 from typing import Mapping
 
@@ -50,7 +51,9 @@ WATCHDOG_S = 30.0
 """In lockstep (a clock whose rate is not real time, :func:`layers.clock.lockstep`) the simulator
 waits for this tick's status, so a slow reasoner (a loaded machine) only slows the run: the decide
 query waits this long, a watchdog for a reasoner that is alive but hung, not ``--decide-timeout``,
-which would make the decision depend on the wall clock."""
+which would make the decision depend on the wall clock. When it fires, the diagnostics count it
+under :data:`WATCHDOG` (``layers launch`` reports it as a fault of the run)."""
+WATCHDOG = "watchdog: no answer in lockstep"
 
 
 class SequencerNode(Node):
@@ -156,13 +159,17 @@ class SequencerNode(Node):
         belief = self._belief
         if belief is None or belief.stamp_ns != snap.stamp_ns:
             belief = Belief(stamp_ns=snap.stamp_ns, states=snap.states, probs=snap.probs)
+        timeout_s = WATCHDOG_S if self.lockstep else self.decide_timeout_s
+        asked = time.monotonic()
         try:
-            d = self._bus.query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision,
-                                WATCHDOG_S if self.lockstep else self.decide_timeout_s)
+            d = self._bus.query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision, timeout_s)
         except (QueryTimeout, QueryError) as exc:
             kind = "timeout" if isinstance(exc, QueryTimeout) else "error"
             self.failed_queries[kind] = self.failed_queries.get(kind, 0) + 1
             log.warning("%d ns: %s", now_ns, exc)
+            if kind == "timeout" and self.lockstep and time.monotonic() - asked >= timeout_s:
+                # a reasoner alive but hung (no reasoner at all is answered at once): a fault of the run
+                self._bus.diagnostics.count_rejected("reasoner/decide", WATCHDOG, f"{exc}; the safe action runs")
             return None, str(exc)
         return Choice(d.action, d.belief_stamp_ns, d.value), ""
 

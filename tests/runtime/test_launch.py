@@ -144,3 +144,22 @@ def test_an_unknown_speech_backend_is_refused(capsys):
         main(["launch", "waiter", "--speech-backend", "sphix", "--minutes", "0.01"])
     assert e.value.code == 2
     assert "invalid choice: 'sphix' (choose from 'calibrated', 'sphinx')" in capsys.readouterr().err
+
+def test_a_watchdog_that_fired_is_a_fault_of_the_run():
+    """The simulator's wait for a tick's answers and the sequencer's wait for a decision are
+    watchdogs (wall clock) in lockstep: a count of either in a process's diagnostics is an event
+    of the launch (its exit status 1), other rejections are not."""
+    from layers.runtime.launch import watchdog_events
+    from layers.transport.messages import Diagnostics
+
+    diagnostics = {
+        "sim": Diagnostics(stamp_ns=1, process="sim", rejected={"filter/belief: belief wait timeout": 2,
+                                                                "control/skill/*/goal: skill name is not a key chunk": 1}),
+        "sequencer": Diagnostics(stamp_ns=1, process="sequencer",
+                                 rejected={"reasoner/decide: watchdog: no answer in lockstep": 1}),
+        "filter": Diagnostics(stamp_ns=1, process="filter", rejected={"control/speech: unknown label": 4}),
+    }
+    events = watchdog_events(diagnostics)
+    assert len(events) == 2
+    assert events[0].startswith("sequencer: reasoner/decide: watchdog") and "(1x)" in events[0]
+    assert events[1].startswith("sim: filter/belief: belief wait timeout (2x)")

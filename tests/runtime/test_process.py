@@ -134,3 +134,17 @@ def test_serve_declares_a_two_phase_node_alive_after_start():
     assert serve(node, bus, stop, diagnostics_period_s=10.0) is True
     assert node.log == ["start alive=[]", "close"]
     assert seen == [("two", True), ("two", False)]
+
+
+def test_a_process_past_its_stop_deadline_says_where_its_threads_are_and_exits_1():
+    """The deadline after SIGTERM (a shutdown that hangs) dumps every thread's stack to the
+    process's log (launch's SIGKILL comes later), so a slow stop says where it was."""
+    code = ("import threading, time\n"
+            "from layers.runtime.process import _overdue\n"
+            "def stuck_in_close():\n    time.sleep(30)\n"
+            "threading.Thread(target=stuck_in_close, daemon=True).start()\n"
+            "time.sleep(0.2)\n_overdue(3.0)\n")
+    done = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True, text=True, timeout=30)
+    assert done.returncode == 1
+    assert "not stopped 3 s after the signal; its threads:" in done.stderr
+    assert "stuck_in_close" in done.stderr
