@@ -310,6 +310,26 @@ class ZenohBus(SessionBase):
 
         return self._subscribe(key, counted)
 
+    def tap(self, key: str, callback: Callable[[str, bytes, int | None, int], None]) -> Handle:
+        """Call ``callback(rel_key, data, sent_ns, received_ns)`` for every payload on keys
+        matching ``key``: the wall time (``time.time_ns``) its publisher sent it (the
+        attachment; None without one) and the time it reached this process. For benchmarks
+        that follow a tick through the processes (benchmarks/tick.py); zenoh-python's own
+        callback thread, not the bus's ordered delivery, so that the receive time is Zenoh's."""
+        keyexpr.check(key)
+        full = self._full(key)
+
+        def on_sample(sample: zenoh.Sample) -> None:
+            received = time.time_ns()
+            if self._closed or sample.kind != zenoh.SampleKind.PUT:
+                return
+            try:
+                callback(self._rel(str(sample.key_expr)), sample.payload.to_bytes(), _sent_ns(sample), received)
+            except Exception:
+                log.exception("tap '%s' failed", full)
+
+        return self._keep(self.session.declare_subscriber(full, on_sample).undeclare)
+
     # -- delivery ------------------------------------------------------------------------------------
 
     def _queued(self, callback: Callable[[zenoh.Sample], None]):

@@ -6,11 +6,12 @@ import argparse
 import json
 import logging
 import threading
+import time
 
 import pytest
 import zenoh
 
-from layers.transport import messages as m
+from layers.transport import codec, messages as m
 from layers.transport.bus import QueryError, QueryTimeout
 from layers.transport.registry import STREAMS as ALL_STREAMS
 from layers.transport.zenoh_bus import (
@@ -423,3 +424,19 @@ def test_a_node_cannot_tell_memory_from_zenoh(endpoint):
             ZenohBus("node", namespace="t", connect=[endpoint]) as node:
         on_zenoh = _echo_scenario(sim, node, lambda: (settle(sim, node), settle(node, sim)), wait_for)
     assert on_memory == on_zenoh == ([1, 2, 3, 4], {"clock: Clock.stamp_ns: must be >= 0": 1})
+
+
+def test_a_tap_sees_every_payload_with_its_send_and_receive_times(buses):
+    """benchmarks/tick.py follows a tick by the send time each publisher attaches: the tap gives
+    the payload as published, and a send time (the publisher's wall clock) at or before its own."""
+    a, b = buses
+    rows: list[tuple[str, bytes, int | None, int]] = []
+    b.tap("control/**", lambda *row: rows.append(row))
+    settle(a, b)
+    before = time.time_ns()
+    msg = m.ForceTorque(stamp_ns=7, force_n=(0.0, 0.0, -1.0), torque_nm=(0.0, 0.0, 0.0))
+    a.publish("control/force_torque", msg)
+    assert wait_for(lambda: any(k == "control/force_torque" for k, *_ in rows))
+    (key, data, sent, received), = [r for r in rows if r[0] == "control/force_torque"]
+    assert data == codec.encode(msg)
+    assert before <= sent <= received <= time.time_ns()
