@@ -34,7 +34,10 @@ after the tick's skill goals), each unless its process is not alive, at most
 ``belief_timeout_s`` wall seconds in all (a timeout is counted in :attr:`SimNode.belief_timeouts`
 and in the bus diagnostics as ``filter/belief: belief wait timeout`` or ``sequencer/status:
 ...``). So a goal decided at tick T is taken at T + 1 whatever the wall-clock speed, and a run
-at ``--rate 4`` or ``--rate max`` is one run, only faster or slower. A simulator started in a running system (a restart) resumes at its consumers' latest tick
+at ``--rate 4`` or ``--rate max`` is one run, only faster or slower. Free running (``--rate 1``), a
+consumer that has not answered a tick when the next one is due missed it: counted in
+:attr:`SimNode.missed` and in the diagnostics (``filter/belief: missed a tick``), which ``layers
+launch`` reports. A simulator started in a running system (a restart) resumes at its consumers' latest tick
 (:meth:`SimNode._resume`). ``--minutes M`` ends the run: :meth:`step`
 returns False once M simulated minutes have passed, and :meth:`run` returns.
 """
@@ -77,6 +80,8 @@ CUP_MOVED_M = 0.005
 BELIEF_TIMEOUT_S = 30.0
 """A watchdog for a consumer that is alive but hung: on a loaded machine a tick may take seconds,
 and proceeding without it would make the run depend on the wall clock."""
+MISSED = "missed a tick"
+"""The diagnostics reason of a tick a consumer had not answered when the next was due (free running)."""
 CONSUMERS = {"filter": "filter/belief", "sequencer": "sequencer/status"}
 """The processes whose output for a tick ``--rate max`` waits for, and the key of that output."""
 
@@ -115,6 +120,8 @@ class SimNode(Driver):
         self.server: SkillServer | None = None
         self.bus: Bus | None = None
         self.belief_timeouts = 0
+        self.missed = {p: 0 for p in CONSUMERS}
+        """Free running (``--rate 1``): per consumer, the ticks it had not answered when the next was due."""
         self.clock_ns = 0
         self._goals: collections.deque[SkillGoal] = collections.deque()
         self._deadlines: dict[tuple[str, str], int] = {}
@@ -308,6 +315,17 @@ class SimNode(Driver):
                     return False
                 self._cond.wait(min(left, 0.05))
 
+    def _count_missed(self, stamp_ns: int) -> None:
+        """Free running, the next tick is due: every alive consumer that has not answered the
+        tick ``stamp_ns`` yet missed it (counted, and in the diagnostics: ``layers launch``
+        reports them)."""
+        with self._cond:
+            late = [p for p in CONSUMERS if p in self._alive and self._done_ns[p] < stamp_ns]
+        for p in late:
+            self.missed[p] += 1
+            self.bus.diagnostics.count_rejected(CONSUMERS[p], MISSED, f"{p} had not answered t = {stamp_ns} ns "
+                                                f"when the next tick was due (free running)")
+
     def run(self, bus: Bus, stop: threading.Event) -> None:
         """Start, tick at most at ``rate`` and (:attr:`lockstep`) no faster than the consumers
         answer, until done or stopped, close."""
@@ -330,6 +348,8 @@ class SimNode(Driver):
                 delay = t0 + k * dt_s / self.rate - time.monotonic()
                 if delay > 0:
                     stop.wait(delay)
+                if not self.lockstep:
+                    self._count_missed(self.clock_ns)
                 elif delay < -1.0:            # more than a second behind: do not race to catch up
                     log.warning("sim: %.1f s behind rate %gx; resetting the schedule", -delay, self.rate)
                     t0, k = time.monotonic(), 0

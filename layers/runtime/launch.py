@@ -290,8 +290,10 @@ class Launch:
         alive = sum(1 for c in self.children.values() if c.running)
         goal = f" / {self.options.minutes * 60:.0f}" if self.options.minutes else ""
         factor = f"x{o.sim_s / wall:.1f}" if wall > 0 and o.sim_ns else "x-"
+        missed = sum(missed_ticks(o.diagnostics).values())
         return (f"  sim {o.sim_s:7.1f}{goal} s  {factor:>7}  decisions {o.decisions:4d}  "
-                f"programs {sum(o.programs.values()):4d}  processes {alive}/{len(self.children)}")
+                f"programs {sum(o.programs.values()):4d}  processes {alive}/{len(self.children)}"
+                + (f"  missed ticks {missed} (not keeping up)" if missed else ""))
 
     def _supervise(self, t0: float) -> None:
         next_report = time.monotonic() + 1.0
@@ -413,7 +415,7 @@ class Launch:
             "simulated_s": sim_s, "simulated_min": round(sim_s / 60, 4), "wall_s": round(self.wall_s, 3),
             "real_time_factor": round(span_s / self.wall_s, 3) if self.wall_s > 0 else None,
             "decisions": o.decisions, "programs": programs, "programs_total": sum(o.programs.values()),
-            "processes": per_process, "events": events,
+            "processes": per_process, "events": events, "missed_ticks": missed_ticks(o.diagnostics),
             "faults": self.faults.log if self.faults is not None else [],
             "recording": str(self.options.record) if self.options.record else None,
             "log_dir": str(self.log_dir), "endpoint": self.endpoint,
@@ -431,6 +433,14 @@ def watchdog_events(diagnostics: dict[str, Diagnostics]) -> list[str]:
     return [f"{name}: {label} ({n}x): a watchdog fired; the run did not wait for a hung process"
             for name, d in sorted(diagnostics.items()) for label, n in sorted(d.rejected.items())
             if any(r in label for r in WATCHDOG_REASONS)]
+
+
+def missed_ticks(diagnostics: dict[str, Diagnostics]) -> dict[str, int]:
+    """Free running (``--rate 1``): the ticks each consumer missed, from the simulator's diagnostics
+    (``{key}: missed a tick``, keyed by the consumer's output key)."""
+    d = diagnostics.get("sim")
+    return {label.split(": ")[0]: n for label, n in sorted(d.rejected.items()) if label.endswith(": missed a tick")} \
+        if d is not None else {}
 
 
 def _count(per_key: dict[str, int]) -> int:
@@ -458,6 +468,8 @@ def format_summary(s: dict) -> str:
         lines.append(f"  {name:10s} skipped: {why}")
     for event in s["events"]:
         lines.append(f"  event: {event}")
+    for key, n in s.get("missed_ticks", {}).items():
+        lines.append(f"  warning: {n} ticks had no {key} when the next was due (free running: it did not keep up)")
     if s["recording"]:
         count = f" ({s['recording_messages']} messages)" if "recording_messages" in s else ""
         lines.append(f"recording: {s['recording']}{count}")

@@ -163,3 +163,18 @@ def test_a_watchdog_that_fired_is_a_fault_of_the_run():
     assert len(events) == 2
     assert events[0].startswith("sequencer: reasoner/decide: watchdog") and "(1x)" in events[0]
     assert events[1].startswith("sim: filter/belief: belief wait timeout (2x)")
+
+
+def test_ticks_a_consumer_missed_free_running_are_in_the_summary():
+    from layers.runtime.launch import format_summary, missed_ticks
+    from layers.transport.messages import Diagnostics
+
+    sim = Diagnostics(stamp_ns=1, process="sim", rejected={"filter/belief: missed a tick": 7,
+                                                           "sequencer/status: missed a tick": 2,
+                                                           "filter/belief: belief wait timeout": 1})
+    assert missed_ticks({"sim": sim}) == {"filter/belief": 7, "sequencer/status": 2}
+    assert missed_ticks({}) == {}
+    summary = {"simulated_min": 1.0, "wall_s": 60.0, "real_time_factor": 1.0, "ended": "done", "decisions": 0,
+               "programs_total": 0, "programs": {}, "processes": {}, "skipped": {}, "events": [],
+               "missed_ticks": {"filter/belief": 7}, "recording": None, "log_dir": "/tmp"}
+    assert "warning: 7 ticks had no filter/belief when the next was due" in format_summary(summary)

@@ -320,3 +320,26 @@ def test_a_restarted_simulator_resumes_at_the_systems_latest_tick(waiter):
     finally:
         sim.close()
     assert [c.stamp_ns for c in clocks] == [5_100_000_000]   # the first tick after 5.02 s is 5.05; clock 5.10
+
+
+@pytest.mark.parametrize("rate, timeouts", [(50.0, 12), (1.0, 0)])
+def test_every_rate_but_real_time_waits_for_the_consumers_and_real_time_counts_what_they_missed(
+        waiter, rate, timeouts):
+    """``--rate 50`` is at most 50x and in lockstep: a silent filter is waited for each tick (the
+    watchdog); ``--rate 1`` runs free and counts each tick the filter had not answered when the
+    next was due (the last tick is not waited for)."""
+    bus = MemoryBus()
+    fake_filter(bus, False)
+    clocks = []
+    bus.subscribe("clock", Clock, clocks.append)
+    minutes = 0.01 if rate > 1.0 else 0.002          # 12 ticks; 3 at real time
+    node = SimNode(layout_for(waiter), world_for(waiter).behaviour, rate=rate, minutes=minutes,
+                   belief_timeout_s=0.02)
+    sim_bus = bus.peer("sim")
+    node.run(sim_bus, threading.Event())
+    assert {c.rate for c in clocks} == {rate}
+    assert node.belief_timeouts == timeouts
+    missed = len(clocks) - 1 if rate == 1.0 else 0
+    assert len(clocks) >= 3
+    assert node.missed == {"filter": missed, "sequencer": 0}
+    assert sim_bus.diagnostics.rejected.get("filter/belief: missed a tick", 0) == missed
