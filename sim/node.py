@@ -348,11 +348,11 @@ class SimNode(Driver):
                 delay = t0 + k * dt_s / self.rate - time.monotonic()
                 if delay > 0:
                     stop.wait(delay)
-                if not self.lockstep:
-                    self._count_missed(self.clock_ns)
                 elif delay < -1.0:            # more than a second behind: do not race to catch up
                     log.warning("sim: %.1f s behind rate %gx; resetting the schedule", -delay, self.rate)
                     t0, k = time.monotonic(), 0
+                if not self.lockstep:
+                    self._count_missed(self.clock_ns)
         finally:
             self.close()
 
