@@ -8,8 +8,9 @@
   for the belief (``fsm``: the feature state) stamped with it, so it decides on the belief of
   that tick whatever the order of arrival (a newer clock runs a waiting tick first);
 - queries ``reasoner/decide`` with the latest belief each time a program has finished
-  (``--decide-timeout`` wall seconds, :data:`WATCHDOG_S` at ``--rate max``, where the simulator
-  waits for the sequencer anyway; no answer: the safe action, then ask again);
+  (``--decide-timeout`` wall seconds; :data:`WATCHDOG_S` when the clock's rate says the simulator
+  waits for the sequencer anyway, :func:`layers.clock.lockstep`: every rate but real time; no
+  answer: the safe action, then ask again);
 - publishes ``control/skill/{skill}/goal`` (a cancel is the goal's id with ``cancel=True`` and
   the reason in ``params["reason"]``) and every finished action on ``sequencer/executed`` as
   they happen, and at the end of each tick, on ``sequencer/status``, every node state change of
@@ -27,10 +28,11 @@ from __future__ import annotations
 
 import argparse
 import logging
+import time
 from pathlib import Path
 from typing import Any, Callable, Mapping, cast
 
-from layers import controllers
+from layers import clock, controllers
 from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
 from layers.sequencer.program import Program
 from layers.sequencer.tick import StartGoal
@@ -47,10 +49,12 @@ SKILL_SERVER = "sim"
 """The process that serves the skills: when it goes away, the decided program is halted (the safe
 action runs, then the sequencer asks again once the clock goes on)."""
 WATCHDOG_S = 30.0
-"""At ``--rate max`` (a clock with rate 0) the simulator waits for this tick's status, so a slow
-reasoner (a loaded machine) only slows the run: the decide query waits this long, a watchdog for
-a reasoner that is alive but hung, not ``--decide-timeout``, which would make the decision depend
-on the wall clock."""
+"""In lockstep (a clock whose rate is not real time, :func:`layers.clock.lockstep`) the simulator
+waits for this tick's status, so a slow reasoner (a loaded machine) only slows the run: the decide
+query waits this long, a watchdog for a reasoner that is alive but hung, not ``--decide-timeout``,
+which would make the decision depend on the wall clock. When it fires, the diagnostics count it
+under :data:`WATCHDOG` (``layers launch`` reports it as a fault of the run)."""
+WATCHDOG = "watchdog: no answer in lockstep"
 
 
 class SequencerNode(Node):
@@ -61,7 +65,7 @@ class SequencerNode(Node):
     def __init__(self, executive: Executive, *, decide_timeout_s: float = DECIDE_TIMEOUT_S) -> None:
         self.executive = executive
         self.decide_timeout_s = decide_timeout_s
-        self.lockstep = False                # the clock says --rate max: wait for the reasoner
+        self.lockstep = False                # the clock says the simulator waits: so may the reasoner
         self.now_ns: int | None = None
         self.failed_queries: dict[str, int] = {}
         self._belief: Belief | None = None
@@ -125,7 +129,7 @@ class SequencerNode(Node):
             self._tick(now)
 
     def _on_clock(self, msg: Clock) -> None:
-        self.lockstep = msg.rate == 0.0
+        self.lockstep = clock.lockstep(msg.rate or None)
         if self.now_ns is not None and msg.stamp_ns <= self.now_ns:
             if msg.stamp_ns < self.now_ns:   # an equal stamp is the latched clock delivered again
                 log.warning("clock went back from %d to %d ns; tick ignored", self.now_ns, msg.stamp_ns)
@@ -157,13 +161,18 @@ class SequencerNode(Node):
         belief = self._belief
         if belief is None or belief.stamp_ns != snap.stamp_ns:
             belief = Belief(stamp_ns=snap.stamp_ns, states=snap.states, probs=snap.probs)
+        timeout_s = WATCHDOG_S if self.lockstep else self.decide_timeout_s
+        asked = time.monotonic()
         try:
-            d = started(self._bus, self.name).query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief), Decision,
-                                WATCHDOG_S if self.lockstep else self.decide_timeout_s)
+            d = started(self._bus, self.name).query("reasoner/decide", DecideRequest(stamp_ns=now_ns, belief=belief),
+                                                   Decision, timeout_s)
         except (QueryTimeout, QueryError) as exc:
             kind = "timeout" if isinstance(exc, QueryTimeout) else "error"
             self.failed_queries[kind] = self.failed_queries.get(kind, 0) + 1
             log.warning("%d ns: %s", now_ns, exc)
+            if kind == "timeout" and self.lockstep and time.monotonic() - asked >= timeout_s:
+                # a reasoner alive but hung (no reasoner at all is answered at once): a fault of the run
+                self._bus.diagnostics.count_rejected("reasoner/decide", WATCHDOG, f"{exc}; the safe action runs")
             return None, str(exc)
         return Choice(d.action, d.belief_stamp_ns, d.value), ""
 

@@ -144,3 +144,37 @@ def test_an_unknown_speech_backend_is_refused(capsys):
         main(["launch", "waiter", "--speech-backend", "sphix", "--minutes", "0.01"])
     assert e.value.code == 2
     assert "invalid choice: 'sphix' (choose from 'calibrated', 'sphinx')" in capsys.readouterr().err
+
+def test_a_watchdog_that_fired_is_a_fault_of_the_run():
+    """The simulator's wait for a tick's answers and the sequencer's wait for a decision are
+    watchdogs (wall clock) in lockstep: a count of either in a process's diagnostics is an event
+    of the launch (its exit status 1), other rejections are not."""
+    from layers.runtime.launch import watchdog_events
+    from layers.transport.messages import Diagnostics
+
+    diagnostics = {
+        "sim": Diagnostics(stamp_ns=1, process="sim", rejected={"filter/belief: belief wait timeout": 2,
+                                                                "control/skill/*/goal: skill name is not a key chunk": 1}),
+        "sequencer": Diagnostics(stamp_ns=1, process="sequencer",
+                                 rejected={"reasoner/decide: watchdog: no answer in lockstep": 1}),
+        "filter": Diagnostics(stamp_ns=1, process="filter", rejected={"control/speech: unknown label": 4}),
+    }
+    events = watchdog_events(diagnostics)
+    assert len(events) == 2
+    assert events[0].startswith("sequencer: reasoner/decide: watchdog") and "(1x)" in events[0]
+    assert events[1].startswith("sim: filter/belief: belief wait timeout (2x)")
+
+
+def test_ticks_a_consumer_missed_free_running_are_in_the_summary():
+    from layers.runtime.launch import format_summary, missed_ticks
+    from layers.transport.messages import Diagnostics
+
+    sim = Diagnostics(stamp_ns=1, process="sim", rejected={"filter/belief: missed a tick": 7,
+                                                           "sequencer/status: missed a tick": 2,
+                                                           "filter/belief: belief wait timeout": 1})
+    assert missed_ticks({"sim": sim}) == {"filter/belief": 7, "sequencer/status": 2}
+    assert missed_ticks({}) == {}
+    summary = {"simulated_min": 1.0, "wall_s": 60.0, "real_time_factor": 1.0, "ended": "done", "decisions": 0,
+               "programs_total": 0, "programs": {}, "processes": {}, "skipped": {}, "events": [],
+               "missed_ticks": {"filter/belief": 7}, "recording": None, "log_dir": "/tmp"}
+    assert "warning: 7 ticks had no filter/belief when the next was due" in format_summary(summary)
