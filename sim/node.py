@@ -138,7 +138,7 @@ class SimNode(Driver):
         self.world = World(self.layout, self.config, self.seed)
         self.server = skill_server(self.world)
         self.clock_ns = self.world.now_ns
-        clock = bus.subscribe("clock", Clock, self._on_clock)   # the latched clock of a simulator before this one
+        previous = bus.subscribe("clock", Clock, self._on_clock)   # the latched clock of a simulator before this one
         self._handles = [bus.subscribe("control/skill/*/goal", SkillGoal, self._goals.append),
                          bus.subscribe("filter/belief", Belief, lambda m: self._on_done("filter", m.stamp_ns)),
                          bus.subscribe("filter/features", Features, lambda m: self._on_done("filter", m.stamp_ns)),
@@ -148,7 +148,7 @@ class SimNode(Driver):
         for process in bus.alive():   # the watch reports the present tokens later, maybe after the first tick
             self._on_alive(process, True)
         self._resume()
-        clock.close()
+        previous.close()
         log.info("sim: seed %d, rate %s, %s", self.seed, "max" if self.rate is None else f"{self.rate:g}x",
                  "no end" if self.end_ns is None else f"{self.end_ns * 1e-9:g} s")
 
