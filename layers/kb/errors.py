@@ -56,6 +56,10 @@ class KbError(ValueError):
         text = f"{where}: [{self.key}] {problem}" if self.key else f"{where}: {problem}"
         super().__init__(text)
 
+    def __reduce__(self):
+        # raised in a worker process (layers experiment --jobs), it must unpickle in the parent
+        return (type(self), (self.path, self.key, self.problem, self.line))
+
 
 def _split_dotted(text: str) -> list[str]:
     parts = re.findall(r"\"[^\"]*\"|'[^']*'|[^.\s]+", text)

@@ -84,7 +84,10 @@ class CassandraError(ValueError):
 
     def __init__(self, file: str, line: int | None, message: str) -> None:
         super().__init__(f"{file}:{line}: {message}" if line is not None else f"{file}: {message}")
-        self.file, self.line = file, line
+        self.file, self.line, self.message = file, line, message
+
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.file, self.line, self.message))
 
 
 # ----------------------------------------------------------------------------------------

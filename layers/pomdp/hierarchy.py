@@ -40,6 +40,9 @@ class HierarchyError(ValueError):
         text = ".".join(str(k) for k in self.key)
         super().__init__(f"[{text}] {problem}" if text else problem)
 
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.key, self.problem))
+
 
 @dataclass(frozen=True)
 class Task:

@@ -43,6 +43,9 @@ class ImpossibleObservation(ValueError):
         self.action = action
         self.observation = observation
 
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.action, self.observation))
+
 
 def _names(kind: str, names: Sequence[str]) -> tuple[str, ...]:
     names = tuple(str(n) for n in names)

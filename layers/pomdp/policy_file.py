@@ -106,6 +106,9 @@ class PolicyFileError(ValueError):
         self.where = where
         self.problem = problem
 
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.path, self.where, self.problem))
+
 
 # ----------------------------------------------------------------------------------------
 # our format

@@ -57,6 +57,10 @@ class PolicyMismatch(ValueError):
     def __init__(self, path: str | os.PathLike, problem: str) -> None:
         super().__init__(f"{path}: {problem}")
         self.path = Path(path)
+        self.problem = problem
+
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.path, self.problem))
 
 
 @dataclass(frozen=True)

@@ -140,6 +140,10 @@ class ConditionError(ValueError):
     def __init__(self, text: str, problem: str, column: int | None = None) -> None:
         at = f" at column {column + 1}" if column is not None else ""
         super().__init__(f"condition '{text}': {problem}{at}")
+        self.text, self.problem, self.column = text, problem, column
+
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.text, self.problem, self.column))
 
 
 _TOKEN = re.compile(r"""\s*(?:

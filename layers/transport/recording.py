@@ -179,6 +179,10 @@ class RecordingError(ValueError):
 
     def __init__(self, path: Path, problem: str) -> None:
         super().__init__(f"{path}: {problem}")
+        self.path, self.problem = path, problem
+
+    def __reduce__(self):   # so that it crosses a process pool intact
+        return (type(self), (self.path, self.problem))
 
 
 MALFORMED = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError, OSError, KeyError, IndexError)
