@@ -170,3 +170,10 @@ def test_a_cycle_is_found(tmp_path, monkeypatch):
     (pkg / "loader.py").write_text("from layers.sequencer import condition, program\n")
     monkeypatch.setitem(globals(), "REPO", tmp_path)
     assert cycles(sorted(pkg.glob("*.py"))) == [["layers.sequencer.condition", "layers.sequencer.program"]]
+
+
+def test_layers_and_sim_have_no_import_cycle():
+    """Beyond the core: the runtime, the transport, the experiments, the simulator (function-level
+    imports count too, as they are still a dependency)."""
+    everything = sorted(p for d in ("layers", "sim") for p in (REPO / d).rglob("*.py") if "scenarios" not in p.parts)
+    assert cycles(everything) == []

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from typing import Callable, Mapping
 
 from layers.faults.plan import Fault, Plan, Timeline
-from layers.runtime.launch import Child, next_recording
+from layers.runtime.children import Child, next_recording
 from layers.transport.fault_injector import inject_key
 from layers.transport.messages import FaultEvent
 
@@ -46,7 +46,7 @@ class _Down:
 
 
 class FaultRunner:
-    """Carries out ``plan`` on ``children`` (launch's :class:`~layers.runtime.launch.Child` by name)."""
+    """Carries out ``plan`` on ``children`` (launch's :class:`~layers.runtime.children.Child` by name)."""
 
     def __init__(self, plan: Plan, bus, children: Mapping[str, Child], names: set[str], primary: str,
                  report: Callable[[str], None] = lambda text: None) -> None:
