@@ -1,7 +1,7 @@
 """Soak run (issue 14, item 5; a script, not a CI test): the distributed system under a seeded
 fault plan for a long simulated time, beside the same run without faults.
 
-Two ``layers launch waiter --rate 4 --record ... --json`` runs of ``--minutes`` simulated
+Two ``layers launch waiter --rate 1 --record ... --json`` runs of ``--minutes`` simulated
 minutes (default 60) with the same ``--seed``: one with a plan written here (``[random]``: a
 seeded fault every ``--every`` simulated seconds, default 60, of every link kind and of ``kill``
 and ``pause`` on the filter, reasoner, sequencer and recognisers: layers/faults/plan.py), one
@@ -20,15 +20,17 @@ without. For each it reports:
 - **scores**: ``layers report --json`` on each recording (layers.experiment's scoring from the
   ground truth), side by side.
 
-    python benchmarks/soak.py [--minutes 60] [--rate 4] [--every 60] [--seed 3] [--out soak-out] [--no-baseline]
+    python benchmarks/soak.py [--minutes 60] [--rate 1] [--every 60] [--seed 3] [--out soak-out] [--no-baseline]
 
-Why ``--rate 4`` and not ``max``: at ``--rate max`` the simulator publishes tick t+1 only once the
+Why ``--rate 1`` (real time, an hour for an hour): at every other rate (``max`` included) the
+simulator runs in lockstep (:func:`layers.clock.lockstep`): it publishes tick t+1 only once the
 belief (and sequencer status) of tick t has arrived, and the filter's belief of tick t waits for
 every measurement stream up to t. A ``delay`` or ``reorder`` fault on a measurement holds the
 payload of tick t until the simulator publishes a later one, which it does not: each tick then
 waits the simulator's belief timeout (30 s of wall time), so a 6-second reorder window costs an
-hour (seen at t = 270 s with seed 3: ``reorder control/force_torque``). At a fixed rate the
-simulator does not wait, and every fault kind can fire.
+hour (seen at t = 270 s with seed 3: ``reorder control/force_torque``). At real time the
+simulator runs free (it counts the ticks a consumer missed), and every fault kind can fire. The
+report of 2026-12-18 was made at ``--rate 4`` before ``--rate 4`` became lockstep.
 
 Every process is started by launch in its own process group; launch kills them on every exit
 path, and this script kills launch's group if it overruns ``--timeout``. Loopback only.
@@ -321,7 +323,7 @@ def report(runs: dict[str, dict]) -> str:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=float, default=60.0, help="simulated minutes per run (default: %(default)s)")
-    p.add_argument("--rate", default="4", help="the simulator's --rate (default: %(default)s; see the module "
+    p.add_argument("--rate", default="1", help="the simulator's --rate (default: %(default)s; see the module "
                    "docstring for why not max)")
     p.add_argument("--every", type=float, default=60.0, help="simulated seconds between faults (default: %(default)s)")
     p.add_argument("--seed", type=int, default=3, help="the run's and the plan's seed (default: %(default)s)")
