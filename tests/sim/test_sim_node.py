@@ -306,27 +306,13 @@ def test_vocabulary_mismatch_is_named(waiter):
         check_vocabulary(no_speech)
 
 
-def test_a_restarted_simulator_resumes_at_the_systems_latest_tick(waiter):
-    """The latched belief says the run is at 5 s: a simulator started now goes on from there, so
-    that simulated time never goes back for its consumers."""
+@pytest.mark.parametrize("answered_ns", [5_020_000_000, 5_000_000_000])
+def test_a_restarted_simulator_goes_on_after_the_systems_latest_tick(waiter, answered_ns):
+    """The latched belief says the run is at 5 s: a simulator started now goes on after it, so
+    that simulated time never goes back for its consumers, nor repeats a tick (the filter answered
+    5.00 s; the killed simulator may already have published 5.05 s). Its first clock is 5.10 s."""
     bus = MemoryBus()
-    bus.peer("filter").publish("filter/belief", Belief(stamp_ns=5 * 10**9 + 20_000_000, states=("s",), probs=(1.0,)))
-    clocks = []
-    bus.subscribe("clock", Clock, clocks.append)
-    sim = SimNode(layout_for(waiter), world_for(waiter).behaviour, seed=0, rate=None)
-    sim.start(bus.peer("sim"))
-    try:
-        sim.step()
-    finally:
-        sim.close()
-    assert [c.stamp_ns for c in clocks] == [5_100_000_000]   # the first tick after 5.02 s is 5.05; clock 5.10
-
-
-def test_a_restarted_simulator_never_repeats_a_tick_its_predecessor_may_have_published(waiter):
-    """The filter answered the tick of 5.00 s; the killed simulator may already have published
-    5.05 s, so the new one goes on after it: no clock is ever published twice."""
-    bus = MemoryBus()
-    bus.peer("filter").publish("filter/belief", Belief(stamp_ns=5 * 10**9, states=("s",), probs=(1.0,)))
+    bus.peer("filter").publish("filter/belief", Belief(stamp_ns=answered_ns, states=("s",), probs=(1.0,)))
     clocks = []
     bus.subscribe("clock", Clock, clocks.append)
     sim = SimNode(layout_for(waiter), world_for(waiter).behaviour, seed=0, rate=None)
