@@ -157,6 +157,25 @@ def _progress(text: str) -> None:
     print(text, file=sys.stderr, flush=True)
 
 
+SCORE_KEYS = ("correct", "incorrect", "reassurance", "people", "served", "unserved", "time_to_serve_s",
+              "reward_per_min")
+
+
+def _score(record: Path) -> dict | None:
+    """A recorded simulated run's counts, scored from its ground truth as ``layers report`` does
+    (None for a recording without ``sim/truth``: no simulator, or another robot)."""
+    from layers.experiment.score import score
+    from layers.experiment.trace import from_rows
+    from layers.transport.recording import read_recording, run_metadata
+
+    _, rows = read_recording(record)
+    trace = from_rows(rows, run=run_metadata(record))
+    if not trace.intents:
+        return None
+    s = score(trace).summary()
+    return {k: s[k] for k in SCORE_KEYS}
+
+
 def launch_system(args: argparse.Namespace, record: Path | None) -> int:
     from layers.runtime import launch, processes, vocabulary
 
@@ -196,12 +215,19 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
         try:
             info = recording_info(record)
             summary["recording_messages"] = info.messages
+            summary["score"] = _score(record)
         except (RecordingError, ValueError) as e:
             summary["recording_error"] = str(e)
     if args.json:
         print(json.dumps(summary))
     else:
         print(launch.format_summary(summary))
+        if summary.get("score"):
+            sc = summary["score"]
+            print(f"score (from the simulator's ground truth; layers report {record} for the tables and plots):\n"
+                  f"  correct {sc['correct']}, incorrect {sc['incorrect']}, reassurance {sc['reassurance']}; "
+                  f"people {sc['people']}, served {sc['served']}, left unserved {sc['unserved']}; "
+                  f"reward per minute {sc['reward_per_min']:.2f}")
     stopped = (0, None, -signal.SIGTERM)  # -SIGTERM: stopped by launch while still starting up
     failed = [n for n, p in summary["processes"].items() if p["exit"] not in stopped]
     return 1 if failed or summary["events"] else 0

@@ -81,3 +81,12 @@ def test_info_summarises_the_recording(run):
     by_topic = {c["topic"]: c for c in info["channels"]}
     assert by_topic["robot/filter/belief"]["messages"] == len(stamps(record, "filter/belief"))
     assert by_topic["robot/filter/belief"]["schema"] == "layers.Belief"
+
+
+def test_the_launch_summary_scores_the_run_as_layers_report_does(run):
+    summary, record, _ = run
+    done = layers("report", str(record), "--json", "--out", str(record.parent / "report"))
+    assert done.returncode == 0, done.stderr
+    report = json.loads(done.stdout)
+    assert summary["score"] is not None
+    assert {k: report[k] for k in summary["score"]} == summary["score"]
