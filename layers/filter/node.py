@@ -7,6 +7,10 @@
   (the measurements of the feature filters),
 - ``sequencer/executed`` (the robot act ``u`` of the HMMs, grasp and place outcomes, and the
   decision step of the classic POMDP),
+- ``faults/effect/*``: a link fault that loses or holds back a measurement stream's reports
+  (:data:`HOLDING`) has touched one; while it lasts, ticks do not wait for that stream
+  (:meth:`~layers.filter.schedule.Schedule.fault`), so that in lockstep a dropped or delayed
+  report does not stall the run until the simulator's watchdog;
 - ``clock``: on every tick it advances the filters to the clock's time and publishes
   ``filter/features`` then ``filter/belief``, both stamped with the clock's ``stamp_ns`` (the
   simulator at ``--rate max`` waits for that belief before its next tick).
@@ -42,13 +46,20 @@ from layers.filter.modes import MODES, Mode, make
 from layers.filter.tracker import Rejected, TimeConfig
 from layers.filter.schedule import SPORADIC, Schedule, Tick
 from layers.kb.scenario import ActSource
+from layers.transport import keyexpr
 from layers.transport.bus import Bus, Handle
+from layers.transport.fault_injector import EFFECT
 from layers.transport.messages import (
-    Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, SkillGoal, SkillStatus, Speech,
+    Activity, Belief, Clock, Executed, FaultEvent, Features, ForceTorque, Localization, SkillGoal, SkillStatus,
+    Speech,
 )
 from layers.transport.node import Node, started
 
 log = logging.getLogger(__name__)
+
+HOLDING = ("drop", "blackout", "delay", "reorder", "corrupt", "clock_offset")
+"""Link faults under which a stream's report of a tick may never come (lost, or corrupted and
+refused by the transport) or come after its tick (held back, or stamped behind it)."""
 
 
 class FilterNode(Node):
@@ -75,6 +86,7 @@ class FilterNode(Node):
             ("control/activity", Activity, self._on_activity),
             ("control/force_torque", ForceTorque, self._on_force_torque),
             ("sequencer/executed", Executed, self._on_executed),
+            (f"{EFFECT}/*", FaultEvent, self._on_fault_effect),
             ("clock", Clock, self._on_clock),
         )
         for source in self.acts:
@@ -166,6 +178,17 @@ class FilterNode(Node):
         self._input("sequencer/executed", m.stamp_ns,
                     lambda: self.mode.on_executed(m.action, m.outcome, m.start_ns, m.end_ns))
 
+    def _on_fault_effect(self, m: FaultEvent) -> None:
+        """A fault's effect report: the streams it loses or holds back are not waited for while it lasts."""
+        if m.kind not in HOLDING:
+            return
+        fault_id = m.params.get("id")
+        if not isinstance(fault_id, str):
+            e = Rejected("fault effect without its id", f"{m.kind} on '{m.target}' has no string 'id' parameter")
+            started(self.bus, self.name).diagnostics.count_rejected(f"{EFFECT}/*", e.reason, str(e))
+            return
+        self._run(self.schedule.fault(fault_id, faulted_streams(m, self.schedule.periodic), m.active))
+
     def _on_clock(self, m: Clock) -> None:
         last = self.schedule.last_clock_ns
         if last is not None and m.stamp_ns <= last:
@@ -199,6 +222,16 @@ def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = 
     ff = features_mod.build(sc)
     model = kb.compile_model(sc)[0] if mode in ("pomdp", "mdp") else None
     return FilterNode(make(mode, ff, model, config))
+
+
+def faulted_streams(m: FaultEvent, streams: tuple[str, ...]) -> tuple[str, ...]:
+    """The ``streams`` a fault's effect report says it touches: those its target key expression
+    intersects; for ``clock_offset``, whose target is a process, the keys the report names."""
+    if m.kind == "clock_offset":
+        keys = m.params.get("keys")
+        named = {item.split("=")[0] for item in keys.split(",")} if isinstance(keys, str) else set()
+        return tuple(k for k in streams if k in named)
+    return tuple(k for k in streams if keyexpr.intersects(m.target, k))
 
 
 def _act_keys(skill: str) -> tuple[str, str]:

@@ -25,6 +25,13 @@ Every periodic stream is expected from the start. A newer clock arriving while t
 waits forces ``T`` (with what has arrived) and stops expecting the streams that did not deliver
 (a recogniser that is not running, a dropped best-effort message) until they are heard again.
 
+In lockstep (every rate but real time) no newer clock comes while the filter waits: the
+simulator waits for this tick's belief. A stream whose payloads an injected link fault loses or
+holds back (:meth:`Schedule.fault`, from the fault's effect report) is therefore not waited for
+while the fault lasts, even when a held payload arrives late; once the fault is over, it is
+expected again from its next report. Without it a dropped or delayed measurement would stall the
+whole run until the simulator's watchdog.
+
 Pure: no bus, no clock; :meth:`Schedule.add` and :meth:`Schedule.clock` return the ticks that
 became ready, each with its inputs, for the node to apply.
 """
@@ -32,6 +39,7 @@ became ready, each with its inputs, for the node to apply.
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -62,6 +70,8 @@ class Schedule:
     latest: dict[str, int] = field(default_factory=dict)
     pending: list[int] = field(default_factory=list)
     last_clock_ns: int | None = None
+    faulted: dict[str, frozenset[str]] = field(default_factory=dict)
+    """Fault id -> the periodic streams it loses or holds back, not waited for while it lasts."""
     _buffer: list[tuple[int, int, int, str, Any]] = field(default_factory=list)
     _seq: int = 0
 
@@ -77,7 +87,24 @@ class Schedule:
         self._seq += 1
         if key in self.periodic:
             self.latest[key] = max(self.latest.get(key, stamp_ns), stamp_ns)
-            self.expected.add(key)
+            if not any(key in keys for keys in self.faulted.values()):
+                self.expected.add(key)
+        return self._ready()
+
+    def fault(self, fault_id: str, keys: Iterable[str], active: bool) -> list[Tick]:
+        """Fault ``fault_id``, which loses or holds back payloads of ``keys``, has started
+        (``active``) or is over; the ticks that no longer wait for those streams."""
+        if not active:
+            self.faulted.pop(fault_id, None)
+            return []
+        streams = frozenset(keys) & set(self.periodic)
+        if not streams:
+            return []
+        self.faulted[fault_id] = streams
+        for k in streams:
+            if k in self.expected:
+                self.expected.discard(k)
+                log.info("not waiting for '%s' while fault %s lasts", k, fault_id)
         return self._ready()
 
     def clock(self, stamp_ns: int) -> list[Tick]:

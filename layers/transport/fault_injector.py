@@ -15,11 +15,11 @@ The node cannot tell: it publishes as before and its diagnostics count what it p
 
 What the faults did is published on ``faults/effect/{process}``, so that a recording has it
 next to its effects: when a fault first touches a payload of this process (``active=True``,
-``params``: ``id``, ``process``, ``first_ns``) and, if it touched any, once, when its window is
-over (the process publishes something stamped at or after its end) or it is lifted (``active=False``, with
-``affected``, the number of payloads it touched, and ``keys``, ``key=count`` pairs). An
-injection event that does not describe a valid fault is counted in diagnostics as rejected
-(reason ``invalid fault``) and ignored.
+``params``: ``id``, ``process``, ``first_ns``, and ``keys``: ``key=1``, the key it touched) and,
+if it touched any, once, when its window is over (the process publishes something stamped at or
+after its end) or it is lifted (``active=False``, with ``affected``, the number of payloads it
+touched, and ``keys``, ``key=count`` pairs). An injection event that does not describe a valid
+fault is counted in diagnostics as rejected (reason ``invalid fault``) and ignored.
 """
 
 from __future__ import annotations
@@ -103,8 +103,8 @@ class FaultInjector:
         params = {"id": fault.fault_id, "process": self.bus.process, "affected": effect.affected}
         if effect.first_ns is not None:
             params["first_ns"] = effect.first_ns
+        params["keys"] = ",".join(f"{k}={n}" for k, n in sorted(effect.keys.items()))
         if not active:
-            params["keys"] = ",".join(f"{k}={n}" for k, n in sorted(effect.keys.items()))
             if effect.last_ns is not None:
                 params["last_ns"] = effect.last_ns
         self.bus.publish(f"{EFFECT}/{self.bus.process}",

@@ -9,6 +9,8 @@ import pytest
 from layers.filter import node as filter_node
 from layers.filter.modes import FpomdpMode, MdpMode, PomdpMode, TimeConfig
 from layers.transport.bus import MemoryBus
+from layers.transport.fault_injector import FaultInjector, inject_key
+from layers.transport.link_faults import LinkFault
 from layers.runtime import processes
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, Features, ForceTorque, Localization, SkillGoal, SkillStatus, Speech,
@@ -221,6 +223,31 @@ def test_a_silent_sensor_is_reported_stale():
     node.close()
 
 
+@pytest.mark.parametrize("kind", ["delay", "blackout", "drop"])
+def test_in_lockstep_a_stream_under_a_fault_is_not_waited_for_while_the_fault_lasts(kind):
+    """The simulator in lockstep publishes tick t + 1 only after tick t's belief: a fault that loses
+    or holds back speech must not stall the filter's tick (it would until the watchdog)."""
+    node = _fresh()
+    bus, world, beliefs, _ = _system(node)
+    speech = bus.peer("speech")
+    FaultInjector(speech).attach()
+    extra = {"delay_ns": 5 * TICK} if kind == "delay" else {"p": 1.0} if kind == "drop" else {}
+    fault = LinkFault("f1", kind, "control/speech", start_ns=10 * TICK, end_ns=20 * TICK, **extra)
+    bus.publish(inject_key("f1"), fault.event(0))
+    for t in range(30):
+        world.measure(t, speech=None)
+        speech.publish("control/speech", Speech(stamp_ns=t * TICK, utterances=("silence", "want"), probs=(0.4, 0.6)))
+        world.clock(t)
+        assert beliefs[-1].stamp_ns == t * TICK, f"tick {t} waits ({kind})"
+    assert node.schedule.faulted == {}
+    world.measure(30, speech=None)                # the fault is over: speech is waited for again
+    world.clock(30)
+    assert beliefs[-1].stamp_ns == 29 * TICK
+    speech.publish("control/speech", Speech(stamp_ns=30 * TICK, utterances=("silence",), probs=(1.0,)))
+    assert beliefs[-1].stamp_ns == 30 * TICK
+    node.close()
+
+
 def test_close_unsubscribes():
     node = _fresh("fpomdp")
     bus, world, beliefs, _ = _system(node)
@@ -257,8 +284,6 @@ def test_an_unknown_scenario_is_named():
 
 
 def test_a_wrench_in_the_sensor_frame_is_rejected_not_misread():
-    from layers.transport.bus import MemoryBus
-
     bus = MemoryBus()
     node = filter_node.build_node("waiter")
     node.start(bus.peer("filter"))

@@ -77,3 +77,30 @@ def test_the_clock_must_advance_and_keys_must_be_inputs():
         s.clock(T)
     with pytest.raises(ValueError, match="'filter/belief' is not a filter input"):
         s.add("filter/belief", T, None)
+
+
+def test_a_stream_under_a_fault_is_not_waited_for_until_the_fault_is_over_and_it_is_heard():
+    s = Schedule()
+    s.add(LOC, T, "loc")
+    s.add(FT, T, "ft")
+    s.add(ACT, T, "act")
+    assert s.clock(T) == []                       # in lockstep no newer clock would come
+    (first,) = s.fault("d1", [SPEECH, "control/skill/x/goal"], active=True)
+    assert first.stamp_ns == T and first.missing == ()
+    # a held report arriving late does not make the stream expected again while the fault lasts
+    s.add(SPEECH, T, "speech late")
+    for key in (LOC, FT, ACT):
+        s.add(key, 2 * T, f"{key}2")
+    (second,) = s.clock(2 * T)
+    assert [p for _, p in second.inputs] == ["speech late", f"{LOC}2", f"{FT}2", f"{ACT}2"]
+    assert s.fault("d1", [SPEECH], active=False) == []
+    s.add(SPEECH, 3 * T, "speech3")               # heard again after the fault: waited for again
+    for key in (LOC, FT, ACT):
+        s.add(key, 4 * T, f"{key}4")
+    assert s.clock(4 * T) == [] and s.clock(4 * T + 1)[0].missing == (SPEECH,)
+
+
+def test_a_fault_on_no_periodic_stream_changes_nothing():
+    s = Schedule()
+    assert s.fault("x", ["filter/belief"], active=True) == [] and s.faulted == {}
+    assert s.expected == set(PERIODIC)

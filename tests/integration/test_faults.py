@@ -1,14 +1,15 @@
 """The behaviour under faults (README, "Faults"): the whole system launched with a fault plan
 over a real router on the loopback, each outcome asserted from the recording.
 
-Two launches serve the module, at ``--rate 1``: the simulator runs free, as the world does,
-whatever a fault does to the processes (at any other rate it waits each tick for the filter and
-the sequencer, :func:`layers.clock.lockstep`, and a lost or corrupted measurement would stall the
-filter's tick until the simulator's watchdog):
+Two launches serve the module:
 
-- ``links``: corrupted speech and localisation, duplicated activity, delayed force-torque, then
-  speech and localisation silent for 25 s;
-- ``processes``: the filter, a recogniser, the recorder, the reasoner and the simulator killed
+- ``links``, at ``--rate max``, in lockstep (the simulator waits each tick for the filter and the
+  sequencer, :func:`layers.clock.lockstep`): corrupted speech and localisation, duplicated
+  activity, delayed force-torque, then speech and localisation silent for 25 s. The filter does
+  not wait for a stream under a fault that loses or holds back its reports, so the run never
+  stalls for the simulator's watchdog;
+- ``processes``, at ``--rate 1``: the simulator runs free, as the world does, whatever happens to
+  the processes: the filter, a recogniser, the recorder, the reasoner and the simulator killed
   and restarted, and the belief blacked out for 4 s.
 
 Times in the assertions are simulated.
@@ -25,7 +26,6 @@ from layers.transport.recording import read_recording, recording_info
 from tests.integration.conftest import check_schemas, launch
 
 S = 1_000_000_000
-RATE = "1"
 STALE_BOUND_NS = S            # the sequencer's --stale-after default
 MANIPULATION = {"pick", "place", "goto_table_a", "goto_table_b"}
 
@@ -120,11 +120,11 @@ down = 2
 """
 
 
-def _run(tmp_path_factory, name: str, plan: str, minutes: float):
+def _run(tmp_path_factory, name: str, plan: str, minutes: float, rate: str):
     tmp = tmp_path_factory.mktemp(name)
     (tmp / "plan.toml").write_text(plan)
     record = tmp / "run.mcap"
-    summary, _ = launch(record, tmp / "logs", "--minutes", str(minutes), "--rate", RATE, "--seed", "0",
+    summary, _ = launch(record, tmp / "logs", "--minutes", str(minutes), "--rate", rate, "--seed", "0",
                         "--faults", str(tmp / "plan.toml"), timeout_s=240.0)
     files = [record] + sorted(tmp.glob("run-restart*.mcap"))
     rows, seen = [], set()
@@ -140,12 +140,12 @@ def _run(tmp_path_factory, name: str, plan: str, minutes: float):
 
 @pytest.fixture(scope="module")
 def links(tmp_path_factory):
-    return _run(tmp_path_factory, "links", LINKS, 1.0)
+    return _run(tmp_path_factory, "links", LINKS, 1.0, "max")
 
 
 @pytest.fixture(scope="module")
 def processes(tmp_path_factory):
-    return _run(tmp_path_factory, "processes", PROCESSES, 1.6)
+    return _run(tmp_path_factory, "processes", PROCESSES, 1.6, "1")
 
 
 def on(rows, key: str) -> list[dict]:
@@ -201,6 +201,14 @@ def test_malformed_payloads_are_rejected_where_they_enter_counted_and_never_reac
     check_schemas(files[0])   # every recorded message (each belief among them) is valid
     beliefs = [m["stamp_ns"] for m in on(rows, "filter/belief")]
     assert all(b - a == 50_000_000 for a, b in zip(beliefs, beliefs[1:]) if a >= 5 * S and b <= 15 * S)
+
+
+def test_in_lockstep_lost_and_delayed_reports_never_stall_the_run(links):
+    summary, _, rows = links
+    assert summary["events"] == [], summary["events"]          # no watchdog fired
+    assert summary["simulated_s"] >= 59.9
+    beliefs = [m["stamp_ns"] for m in on(rows, "filter/belief")]
+    assert all(b - a == 50_000_000 for a, b in zip(beliefs, beliefs[1:])), "a tick without its belief"
 
 
 def test_duplicated_reports_are_refused_and_delayed_ones_still_count(links):
