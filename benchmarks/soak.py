@@ -22,15 +22,15 @@ without. For each it reports:
 
     python benchmarks/soak.py [--minutes 60] [--rate 1] [--every 60] [--seed 3] [--out soak-out] [--no-baseline]
 
-Why ``--rate 1`` (real time, an hour for an hour): at every other rate (``max`` included) the
-simulator runs in lockstep (:func:`layers.clock.lockstep`): it publishes tick t+1 only once the
-belief (and sequencer status) of tick t has arrived, and the filter's belief of tick t waits for
-every measurement stream up to t. A ``delay`` or ``reorder`` fault on a measurement holds the
-payload of tick t until the simulator publishes a later one, which it does not: each tick then
-waits the simulator's belief timeout (30 s of wall time), so a 6-second reorder window costs an
-hour (seen at t = 270 s with seed 3: ``reorder control/force_torque``). At real time the
-simulator runs free (it counts the ticks a consumer missed), and every fault kind can fire. The
-report of 2026-12-18 was made at ``--rate 4`` before ``--rate 4`` became lockstep.
+Why ``--rate 1`` (real time, an hour for an hour) by default: at every other rate (``max``
+included) the simulator runs in lockstep (:func:`layers.clock.lockstep`): it publishes tick t+1
+only once the belief (and sequencer status) of tick t has arrived. Link faults no longer stall
+it (no process waits for a stream that a reported fault loses or holds back:
+:class:`layers.transport.fault_injector.Unwaited`), but a ``pause`` (SIGSTOP) is a process alive
+and hung, which lockstep waits for until the simulator's watchdog (30 s of wall time) and
+reports as an event of the run. At real time the simulator runs free (it counts the ticks a
+consumer missed) and every fault kind fires as planned. The report of 2026-12-18 was made at
+``--rate 4`` before ``--rate 4`` became lockstep.
 
 Every process is started by launch in its own process group; launch kills them on every exit
 path, and this script kills launch's group if it overruns ``--timeout``. Loopback only.

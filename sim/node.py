@@ -30,7 +30,9 @@ real time, ``--rate 1``, where the simulator runs free as the world does): after
 waits for the ``filter/belief`` (or the filter's
 ``filter/features``, which comes just before it: a lost belief does not stall the run) and the
 ``sequencer/status`` stamped with that tick's clock (the sequencer ends every tick with one,
-after the tick's skill goals), each unless its process is not alive, at most
+after the tick's skill goals), each unless its process is not alive or a fault reported on
+``faults/effect/*`` loses or holds back the clock or every output that would say it answered
+(:class:`~layers.transport.fault_injector.Unwaited`), at most
 ``belief_timeout_s`` wall seconds in all (a timeout is counted in :attr:`SimNode.belief_timeouts`
 and in the bus diagnostics as ``filter/belief: belief wait timeout`` or ``sequencer/status:
 ...``). So a goal decided at tick T is taken at T + 1 whatever the wall-clock speed, and a run
@@ -61,8 +63,9 @@ from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as
 from layers.kb import Scenario, find, load
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus, Handle
-from layers.transport.messages import (Belief, Clock, Features, ForceTorque, Localization, SequencerStatus, SkillGoal,
-                                       SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
+from layers.transport.fault_injector import EFFECT, Unwaited
+from layers.transport.messages import (Belief, Clock, FaultEvent, Features, ForceTorque, Localization, SequencerStatus,
+                                       SkillGoal, SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
 from layers.transport.node import Driver
 from sim.layout import Layout
 from sim.people import HumanBehaviour
@@ -84,6 +87,8 @@ MISSED = "missed a tick"
 """The diagnostics reason of a tick a consumer had not answered when the next was due (free running)."""
 CONSUMERS = {"filter": "filter/belief", "sequencer": "sequencer/status"}
 """The processes whose output for a tick ``--rate max`` waits for, and the key of that output."""
+OUTPUTS = {"filter": ("filter/belief", "filter/features"), "sequencer": ("sequencer/status",)}
+"""Every key whose message stamped with a tick says its consumer answered that tick."""
 
 
 
@@ -131,6 +136,8 @@ class SimNode(Driver):
         self._clock_seen_ns = -1                         # the latest clock of a previous simulator
         self._alive: set[str] = set()
         self._last: dict[str, object] = {}
+        self._unwaited = Unwaited(("clock",) + tuple(k for keys in OUTPUTS.values() for k in keys))
+        """Faults that lose or hold back the clock, or every output of a consumer: not waited for."""
 
     # ---- life cycle ------------------------------------------------------------------------
     def start(self, bus: Bus) -> None:
@@ -144,6 +151,7 @@ class SimNode(Driver):
                          bus.subscribe("filter/features", Features, lambda m: self._on_done("filter", m.stamp_ns)),
                          bus.subscribe("sequencer/status", SequencerStatus,
                                        lambda m: self._on_done("sequencer", m.stamp_ns)),
+                         bus.subscribe(f"{EFFECT}/*", FaultEvent, self._on_fault_effect),
                          bus.watch_alive(self._on_alive)]
         for process in bus.alive():   # the watch reports the present tokens later, maybe after the first tick
             self._on_alive(process, True)
@@ -291,6 +299,20 @@ class SimNode(Driver):
             self._done_ns[process] = max(self._done_ns[process], stamp_ns)
             self._cond.notify_all()
 
+    def _on_fault_effect(self, m: FaultEvent) -> None:
+        with self._cond:
+            try:
+                self._unwaited.on_effect(m)
+            except ValueError as e:
+                self.bus.diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
+            self._cond.notify_all()
+
+    def _waited(self, process: str) -> bool:
+        """Whether a tick waits for ``process``: it is alive, and no fault loses or holds back the
+        clock it answers or every output that says it answered (call with the condition held)."""
+        return (process in self._alive and "clock" not in self._unwaited
+                and not all(k in self._unwaited for k in OUTPUTS[process]))
+
     def _on_alive(self, process: str, alive: bool) -> None:
         with self._cond:
             (self._alive.add if alive else self._alive.discard)(process)
@@ -306,7 +328,7 @@ class SimNode(Driver):
         deadline = time.monotonic() + self.belief_timeout_s
         with self._cond:
             while True:
-                waiting = [p for p in CONSUMERS if p in self._alive and self._done_ns[p] < stamp_ns]
+                waiting = [p for p in CONSUMERS if self._waited(p) and self._done_ns[p] < stamp_ns]
                 if not waiting:
                     return True
                 left = deadline - time.monotonic()

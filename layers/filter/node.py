@@ -8,8 +8,8 @@
 - ``sequencer/executed`` (the robot act ``u`` of the HMMs, grasp and place outcomes, and the
   decision step of the classic POMDP),
 - ``faults/effect/*``: a link fault that loses or holds back a measurement stream's reports
-  (:data:`HOLDING`) has touched one; while it lasts, ticks do not wait for that stream
-  (:meth:`~layers.filter.schedule.Schedule.fault`), so that in lockstep a dropped or delayed
+  (:data:`~layers.transport.fault_injector.HOLDING`) has touched one; while it lasts, ticks do
+  not wait for that stream (:meth:`~layers.filter.schedule.Schedule.unwait`), so that in lockstep a dropped or delayed
   report does not stall the run until the simulator's watchdog;
 - ``clock``: on every tick it advances the filters to the clock's time and publishes
   ``filter/features`` then ``filter/belief``, both stamped with the clock's ``stamp_ns`` (the
@@ -46,9 +46,8 @@ from layers.filter.modes import MODES, Mode, make
 from layers.filter.tracker import Rejected, TimeConfig
 from layers.filter.schedule import SPORADIC, Schedule, Tick
 from layers.kb.scenario import ActSource
-from layers.transport import keyexpr
 from layers.transport.bus import Bus, Handle
-from layers.transport.fault_injector import EFFECT
+from layers.transport.fault_injector import EFFECT, Unwaited
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, FaultEvent, Features, ForceTorque, Localization, SkillGoal, SkillStatus,
     Speech,
@@ -57,9 +56,6 @@ from layers.transport.node import Node, started
 
 log = logging.getLogger(__name__)
 
-HOLDING = ("drop", "blackout", "delay", "reorder", "corrupt", "clock_offset")
-"""Link faults under which a stream's report of a tick may never come (lost, or corrupted and
-refused by the transport) or come after its tick (held back, or stamped behind it)."""
 
 
 class FilterNode(Node):
@@ -75,6 +71,7 @@ class FilterNode(Node):
         self.acts = mode.tracker.acts_from()     # the skills whose goals say the robot's acts
         self.schedule = Schedule(sporadic=SPORADIC + tuple(k for a in self.acts for k in _act_keys(a.skill)))
         self._said: dict[str, str] = {}          # goal id -> the act it says, until it ends
+        self._unwaited = Unwaited(self.schedule.periodic)
         self._handles: list[Handle] = []
 
     # -- wiring -------------------------------------------------------------------------------
@@ -180,14 +177,13 @@ class FilterNode(Node):
 
     def _on_fault_effect(self, m: FaultEvent) -> None:
         """A fault's effect report: the streams it loses or holds back are not waited for while it lasts."""
-        if m.kind not in HOLDING:
+        try:
+            changed = self._unwaited.on_effect(m)
+        except ValueError as e:
+            started(self.bus, self.name).diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
             return
-        fault_id = m.params.get("id")
-        if not isinstance(fault_id, str):
-            e = Rejected("fault effect without its id", f"{m.kind} on '{m.target}' has no string 'id' parameter")
-            started(self.bus, self.name).diagnostics.count_rejected(f"{EFFECT}/*", e.reason, str(e))
-            return
-        self._run(self.schedule.fault(fault_id, faulted_streams(m, self.schedule.periodic), m.active))
+        if changed:
+            self._run(self.schedule.unwait(k for k in self.schedule.periodic if k in self._unwaited))
 
     def _on_clock(self, m: Clock) -> None:
         last = self.schedule.last_clock_ns
@@ -222,16 +218,6 @@ def build_node(scenario: Path | str, mode: str = "fpomdp", config: TimeConfig = 
     ff = features_mod.build(sc)
     model = kb.compile_model(sc)[0] if mode in ("pomdp", "mdp") else None
     return FilterNode(make(mode, ff, model, config))
-
-
-def faulted_streams(m: FaultEvent, streams: tuple[str, ...]) -> tuple[str, ...]:
-    """The ``streams`` a fault's effect report says it touches: those its target key expression
-    intersects; for ``clock_offset``, whose target is a process, the keys the report names."""
-    if m.kind == "clock_offset":
-        keys = m.params.get("keys")
-        named = {item.split("=")[0] for item in keys.split(",")} if isinstance(keys, str) else set()
-        return tuple(k for k in streams if k in named)
-    return tuple(k for k in streams if keyexpr.intersects(m.target, k))
 
 
 def _act_keys(skill: str) -> tuple[str, str]:

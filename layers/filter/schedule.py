@@ -27,7 +27,7 @@ waits forces ``T`` (with what has arrived) and stops expecting the streams that 
 
 In lockstep (every rate but real time) no newer clock comes while the filter waits: the
 simulator waits for this tick's belief. A stream whose payloads an injected link fault loses or
-holds back (:meth:`Schedule.fault`, from the fault's effect report) is therefore not waited for
+holds back (:meth:`Schedule.unwait`, from the fault's effect report) is therefore not waited for
 while the fault lasts, even when a held payload arrives late; once the fault is over, it is
 expected again from its next report. Without it a dropped or delayed measurement would stall the
 whole run until the simulator's watchdog.
@@ -70,8 +70,8 @@ class Schedule:
     latest: dict[str, int] = field(default_factory=dict)
     pending: list[int] = field(default_factory=list)
     last_clock_ns: int | None = None
-    faulted: dict[str, frozenset[str]] = field(default_factory=dict)
-    """Fault id -> the periodic streams it loses or holds back, not waited for while it lasts."""
+    unwaited: frozenset[str] = frozenset()
+    """Periodic streams not waited for (a fault loses or holds back their reports)."""
     _buffer: list[tuple[int, int, int, str, Any]] = field(default_factory=list)
     _seq: int = 0
 
@@ -87,24 +87,17 @@ class Schedule:
         self._seq += 1
         if key in self.periodic:
             self.latest[key] = max(self.latest.get(key, stamp_ns), stamp_ns)
-            if not any(key in keys for keys in self.faulted.values()):
+            if key not in self.unwaited:
                 self.expected.add(key)
         return self._ready()
 
-    def fault(self, fault_id: str, keys: Iterable[str], active: bool) -> list[Tick]:
-        """Fault ``fault_id``, which loses or holds back payloads of ``keys``, has started
-        (``active``) or is over; the ticks that no longer wait for those streams."""
-        if not active:
-            self.faulted.pop(fault_id, None)
-            return []
-        streams = frozenset(keys) & set(self.periodic)
-        if not streams:
-            return []
-        self.faulted[fault_id] = streams
-        for k in streams:
-            if k in self.expected:
-                self.expected.discard(k)
-                log.info("not waiting for '%s' while fault %s lasts", k, fault_id)
+    def unwait(self, keys: Iterable[str]) -> list[Tick]:
+        """From now on do not wait for the periodic streams ``keys`` (replacing the previous set);
+        a stream left out is expected again from its next report. The ticks now ready."""
+        self.unwaited = frozenset(keys) & frozenset(self.periodic)
+        for k in sorted(self.unwaited & self.expected):
+            self.expected.discard(k)
+            log.info("not waiting for '%s' while a fault loses or holds back its reports", k)
         return self._ready()
 
     def clock(self, stamp_ns: int) -> list[Tick]:

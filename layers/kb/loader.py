@@ -81,11 +81,11 @@ def _read(path: Path) -> dict:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         m = re.search(r"\(at line (\d+), column (\d+)\)", str(e))
-        line = int(m.group(1)) if m else None
+        where: int | None = int(m.group(1)) if m else None
         problem = re.sub(r"\s*\(at line \d+, column \d+\)", "", str(e))
         if m:
             problem += f" (column {m.group(2)})"
-        raise KbError(path, None, f"TOML syntax error: {problem}", line=line) from None
+        raise KbError(path, None, f"TOML syntax error: {problem}", line=where) from None
 
 
 def _keys(where: Where, table: dict, allowed: tuple[str, ...]) -> None:

@@ -6,7 +6,9 @@
 - consumes ``clock`` (each message is one tick), ``filter/belief``, ``filter/features`` and
   ``control/skill/*/status``; while a ``filter`` process is alive, the tick of a clock waits
   for the belief (``fsm``: the feature state) stamped with it, so it decides on the belief of
-  that tick whatever the order of arrival (a newer clock runs a waiting tick first);
+  that tick whatever the order of arrival (a newer clock runs a waiting tick first), except
+  while a fault reported on ``faults/effect/*`` loses or holds back that output
+  (:class:`~layers.transport.fault_injector.Unwaited`), so that in lockstep it never stalls the run;
 - queries ``reasoner/decide`` with the latest belief each time a program has finished
   (``--decide-timeout`` wall seconds; :data:`WATCHDOG_S` when the clock's rate says the simulator
   waits for the sequencer anyway, :func:`layers.clock.lockstep`: every rate but real time; no
@@ -37,8 +39,10 @@ from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
 from layers.sequencer.program import Program
 from layers.sequencer.tick import StartGoal
 from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
+from layers.transport.fault_injector import EFFECT, Unwaited
 from layers.transport.messages import (
-    Belief, Clock, DecideRequest, Decision, Executed, Features, Outcome, SequencerStatus, SkillGoal, SkillStatus,
+    Belief, Clock, DecideRequest, Decision, Executed, FaultEvent, Features, Outcome, SequencerStatus, SkillGoal,
+    SkillStatus,
 )
 from layers.transport.node import Node, started
 
@@ -74,11 +78,13 @@ class SequencerNode(Node):
         self._filter_alive = False
         self._input_ns = -1                 # stamp of the latest belief (fsm: feature state)
         self._pending: int | None = None    # a clock tick waiting for the filter's output of it
+        self._unwaited = Unwaited(("filter/belief", "filter/features"))
 
     def start(self, bus: Bus) -> None:
         self._bus = bus
         subs: list[tuple[str, type[Any], Callable[[Any], None]]] = [("filter/belief", Belief, self._on_belief), ("filter/features", Features, self._on_features),
-                ("control/skill/*/status", SkillStatus, self._on_status), ("clock", Clock, self._on_clock)]
+                ("control/skill/*/status", SkillStatus, self._on_status), ("clock", Clock, self._on_clock),
+                (f"{EFFECT}/*", FaultEvent, self._on_fault_effect)]
         for key, kind, cb in subs:
             self._handles.append(bus.subscribe(key, kind, cb))
         self._handles.append(bus.watch_alive(self._on_alive))
@@ -115,6 +121,22 @@ class SequencerNode(Node):
             if not alive and self._pending is not None:   # nothing more will come for it
                 self._run_pending()
 
+    def _on_fault_effect(self, msg: FaultEvent) -> None:
+        try:
+            changed = self._unwaited.on_effect(msg)
+        except ValueError as e:
+            started(self._bus, self.name).diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
+            return
+        if changed and self._pending is not None and not self._waits_for_filter():
+            log.info("tick %d ns made without the filter's output of it: a fault holds it back", self._pending)
+            self._run_pending()
+
+    def _waits_for_filter(self) -> bool:
+        return self._filter_alive and self._output_key() not in self._unwaited
+
+    def _output_key(self) -> str:
+        return "filter/features" if self.executive.mode == "fsm" else "filter/belief"
+
     # A tick waits for the filter's output stamped with it (if a filter is alive), so that it
     # decides on the belief of the same tick whatever the order in which the clock and the
     # belief arrive; a newer clock runs a waiting tick first with what has arrived.
@@ -139,7 +161,7 @@ class SequencerNode(Node):
                 return
             log.info("tick %d ns made without the filter's output of it", self._pending)
             self._run_pending()
-        if self._filter_alive and self._input_ns < msg.stamp_ns:
+        if self._waits_for_filter() and self._input_ns < msg.stamp_ns:
             self._pending = msg.stamp_ns
             return
         self._tick(msg.stamp_ns)
@@ -172,7 +194,8 @@ class SequencerNode(Node):
             log.warning("%d ns: %s", now_ns, exc)
             if kind == "timeout" and self.lockstep and time.monotonic() - asked >= timeout_s:
                 # a reasoner alive but hung (no reasoner at all is answered at once): a fault of the run
-                self._bus.diagnostics.count_rejected("reasoner/decide", WATCHDOG, f"{exc}; the safe action runs")
+                started(self._bus, self.name).diagnostics.count_rejected("reasoner/decide", WATCHDOG,
+                                                                         f"{exc}; the safe action runs")
             return None, str(exc)
         return Choice(d.action, d.belief_stamp_ns, d.value), ""
 

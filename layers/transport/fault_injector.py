@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import logging
 import threading
+from collections.abc import Iterable
 from typing import Callable
 
+from layers.transport import keyexpr
 from layers.transport.link_faults import LINK_KINDS, Effect, FaultSpecError, LinkFault, LinkFaults
 from layers.transport.messages import FaultEvent
 
@@ -37,6 +39,56 @@ INJECT = "faults/inject"
 """Relative prefix of injection events: ``faults/inject/{fault id}``."""
 EFFECT = "faults/effect"
 """Relative prefix of effect reports: ``faults/effect/{process}``."""
+
+
+HOLDING = ("drop", "blackout", "delay", "reorder", "corrupt", "clock_offset")
+"""Link faults under which the payload of a tick may never come (lost, or corrupted and refused
+by the receiving transport) or come after its tick (held back, or stamped behind it)."""
+
+
+def touched(event: FaultEvent, keys: Iterable[str]) -> tuple[str, ...]:
+    """Which of ``keys`` the fault of an effect report (``faults/effect/*``) may lose or hold back
+    (:data:`HOLDING`): those its target key expression intersects; for ``clock_offset``, whose
+    target is a process, the keys the report names. Empty for every other kind."""
+    if event.kind not in HOLDING:
+        return ()
+    if event.kind == "clock_offset":
+        named = event.params.get("keys")
+        hit = {item.split("=")[0] for item in named.split(",")} if isinstance(named, str) else set()
+        return tuple(k for k in keys if k in hit)
+    return tuple(k for k in keys if keyexpr.intersects(event.target, k))
+
+
+class Unwaited:
+    """The keys of ``keys`` that a process waiting each tick for them should not wait for now:
+    some fault reported on ``faults/effect/*`` loses or holds back their payloads and is not over.
+
+    In lockstep (every rate but real time) the simulator publishes tick t + 1 only once the
+    filter and the sequencer have answered tick t, and each of them waits for its inputs of t;
+    a payload such a fault lost or held back would stall the run until the simulator's watchdog.
+    """
+
+    def __init__(self, keys: Iterable[str]) -> None:
+        self.keys = tuple(keys)
+        self.faults: dict[str, tuple[str, ...]] = {}
+
+    def on_effect(self, event: FaultEvent) -> bool:
+        """Take an effect report; whether what is not waited for changed. An active report
+        without a string ``id`` parameter raises ValueError."""
+        hit = touched(event, self.keys)
+        if not hit:
+            return False
+        fault_id = event.params.get("id")
+        if not isinstance(fault_id, str):
+            raise ValueError(f"effect of {event.kind} on '{event.target}' has no string 'id' parameter")
+        if event.active:
+            changed = self.faults.get(fault_id) != hit
+            self.faults[fault_id] = hit
+            return changed
+        return self.faults.pop(fault_id, None) is not None
+
+    def __contains__(self, key: str) -> bool:
+        return any(key in hit for hit in self.faults.values())
 
 
 def inject_key(fault_id: str) -> str:

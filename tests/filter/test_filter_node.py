@@ -239,7 +239,7 @@ def test_in_lockstep_a_stream_under_a_fault_is_not_waited_for_while_the_fault_la
         speech.publish("control/speech", Speech(stamp_ns=t * TICK, utterances=("silence", "want"), probs=(0.4, 0.6)))
         world.clock(t)
         assert beliefs[-1].stamp_ns == t * TICK, f"tick {t} waits ({kind})"
-    assert node.schedule.faulted == {}
+    assert node.schedule.unwaited == frozenset()
     world.measure(30, speech=None)                # the fault is over: speech is waited for again
     world.clock(30)
     assert beliefs[-1].stamp_ns == 29 * TICK

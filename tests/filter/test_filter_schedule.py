@@ -85,7 +85,7 @@ def test_a_stream_under_a_fault_is_not_waited_for_until_the_fault_is_over_and_it
     s.add(FT, T, "ft")
     s.add(ACT, T, "act")
     assert s.clock(T) == []                       # in lockstep no newer clock would come
-    (first,) = s.fault("d1", [SPEECH, "control/skill/x/goal"], active=True)
+    (first,) = s.unwait([SPEECH, "control/skill/x/goal"])
     assert first.stamp_ns == T and first.missing == ()
     # a held report arriving late does not make the stream expected again while the fault lasts
     s.add(SPEECH, T, "speech late")
@@ -93,7 +93,7 @@ def test_a_stream_under_a_fault_is_not_waited_for_until_the_fault_is_over_and_it
         s.add(key, 2 * T, f"{key}2")
     (second,) = s.clock(2 * T)
     assert [p for _, p in second.inputs] == ["speech late", f"{LOC}2", f"{FT}2", f"{ACT}2"]
-    assert s.fault("d1", [SPEECH], active=False) == []
+    assert s.unwait([]) == []
     s.add(SPEECH, 3 * T, "speech3")               # heard again after the fault: waited for again
     for key in (LOC, FT, ACT):
         s.add(key, 4 * T, f"{key}4")
@@ -102,5 +102,5 @@ def test_a_stream_under_a_fault_is_not_waited_for_until_the_fault_is_over_and_it
 
 def test_a_fault_on_no_periodic_stream_changes_nothing():
     s = Schedule()
-    assert s.fault("x", ["filter/belief"], active=True) == [] and s.faulted == {}
+    assert s.unwait(["filter/belief"]) == [] and s.unwaited == frozenset()
     assert s.expected == set(PERIODIC)

@@ -5,9 +5,10 @@ Two launches serve the module:
 
 - ``links``, at ``--rate max``, in lockstep (the simulator waits each tick for the filter and the
   sequencer, :func:`layers.clock.lockstep`): corrupted speech and localisation, duplicated
-  activity, delayed force-torque, then speech and localisation silent for 25 s. The filter does
-  not wait for a stream under a fault that loses or holds back its reports, so the run never
-  stalls for the simulator's watchdog;
+  activity, delayed force-torque, then speech and localisation silent for 25 s, then the filter's
+  output lost, the sequencer's status delayed and the clock reordered, 3 s each. No process
+  waits for a stream under a fault that loses or holds back its payloads (the fault's effect
+  report says so), so the run never stalls for the simulator's watchdog;
 - ``processes``, at ``--rate 1``: the simulator runs free, as the world does, whatever happens to
   the processes: the filter, a recogniser, the recorder, the reasoner and the simulator killed
   and restarted, and the belief blacked out for 4 s.
@@ -73,6 +74,29 @@ at = 20
 kind = "blackout"
 target = "control/localization"
 for = 25
+
+[[faults]]
+id = "belief_lost"
+at = 47
+kind = "blackout"
+target = "filter/**"
+for = 3
+
+[[faults]]
+id = "status_late"
+at = 51
+kind = "delay"
+target = "sequencer/status"
+for = 3
+delay = "150ms"
+
+[[faults]]
+id = "clock_reordered"
+at = 55
+kind = "reorder"
+target = "clock"
+for = 3
+p = 0.3
 """
 
 PROCESSES = """
@@ -207,8 +231,13 @@ def test_in_lockstep_lost_and_delayed_reports_never_stall_the_run(links):
     summary, _, rows = links
     assert summary["events"] == [], summary["events"]          # no watchdog fired
     assert summary["simulated_s"] >= 59.9
+    for fault, process in (("belief_lost", "filter"), ("status_late", "sequencer"), ("clock_reordered", "sim")):
+        assert effect(rows, fault, process)["affected"] > 0
     beliefs = [m["stamp_ns"] for m in on(rows, "filter/belief")]
-    assert all(b - a == 50_000_000 for a, b in zip(beliefs, beliefs[1:])), "a tick without its belief"
+    gaps = [(a, b) for a, b in zip(beliefs, beliefs[1:]) if b - a != 50_000_000]
+    # beliefs are missing only where they were lost, and where a reordered clock came late (refused)
+    assert all(46.9 * S <= a and b <= 50.1 * S or 54.9 * S <= a and b <= 58.1 * S for a, b in gaps), gaps
+    assert last_diagnostics(rows, "filter")["rejected"].get("clock: clock went backwards", 0) >= 1
 
 
 def test_duplicated_reports_are_refused_and_delayed_ones_still_count(links):

@@ -13,6 +13,7 @@ from layers.transport import zenoh_bus as zb
 from layers.transport.bus import MemoryBus, QueryTimeout
 from layers.runtime import processes
 from layers.transport.messages import (
+    FaultEvent,
     Belief, Clock, DecideRequest, Decision, Executed, Features, SequencerStatus, SkillGoal, SkillStatus,
 )
 
@@ -144,6 +145,24 @@ def test_with_a_filter_alive_a_tick_decides_on_the_belief_of_its_own_stamp():
     w.clock(100 * MS)                   # the filter stays silent: the next clock runs the tick
     w.clock(150 * MS)
     assert sorted({st.stamp_ns for st in w.status}) == [50 * MS, 100 * MS]
+
+
+def test_a_tick_does_not_wait_for_a_belief_a_fault_holds_back_until_the_fault_is_over():
+    w = World(answers=["goto_counter", "idle", "idle"])
+    w.bus.peer("filter").declare_alive()
+    w.belief(0)
+    w.clock(50 * MS)                    # waits for the belief of 50 ms ...
+    assert w.status == []
+    effect = dict(kind="delay", target="filter/**", params={"id": "d1", "process": "filter"})
+    w.bus.publish("faults/effect/filter", FaultEvent(stamp_ns=50 * MS, **effect))
+    assert w.status[-1].stamp_ns == 50 * MS          # ... until the fault says it is held back
+    w.clock(100 * MS)                   # while the fault lasts a tick does not wait
+    assert w.status[-1].stamp_ns == 100 * MS
+    w.bus.publish("faults/effect/filter", FaultEvent(stamp_ns=120 * MS, active=False, **effect))
+    w.clock(150 * MS)                   # over: it waits again
+    assert w.status[-1].stamp_ns == 100 * MS
+    w.belief(150 * MS)
+    assert w.status[-1].stamp_ns == 150 * MS
 
 
 def test_a_reasoner_that_never_answers_gives_the_safe_action_then_a_retry():

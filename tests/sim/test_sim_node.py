@@ -10,7 +10,7 @@ import pytest
 
 from layers.kb import KbError
 from layers.transport.bus import MemoryBus
-from layers.transport.messages import (Belief, Clock, Localization, SequencerStatus, SkillGoal, SkillStatus, Speech,
+from layers.transport.messages import (Belief, Clock, FaultEvent, Localization, SequencerStatus, SkillGoal, SkillStatus, Speech,
                                        TruthGesture, TruthUtterance)
 from layers.runtime.vocabulary import parse_rate
 from layers.runtime import processes
@@ -200,6 +200,23 @@ def test_rate_max_waits_for_the_sequencer_s_status_of_the_tick_too(waiter):
     assert len(clocks) == 12
     assert node.belief_timeouts == 6                # ticks 2, 4, ... 12 had no status (the last is waited for too)
     assert sim_bus.diagnostics.rejected.get("sequencer/status: sequencer wait timeout", 0) == 6
+
+
+@pytest.mark.parametrize("target", ["sequencer/status", "clock"])
+def test_rate_max_does_not_wait_for_an_output_a_fault_loses(waiter, target):
+    """A blackout on the sequencer's status (or on the clock it answers) reported by its fault
+    effect: the simulator does not wait for the sequencer while it lasts, and no watchdog fires."""
+    bus = MemoryBus()
+    fake_filter(bus, True)
+    bus.peer("sequencer").declare_alive()           # alive, but its statuses are lost
+    process = "sequencer" if target != "clock" else "sim"
+    bus.publish(f"faults/effect/{process}", FaultEvent(stamp_ns=0, kind="blackout", target=target,
+                                                       params={"id": "b1", "process": process}))
+    clocks = []
+    bus.subscribe("clock", Clock, clocks.append)
+    node = SimNode(layout_for(waiter), world_for(waiter).behaviour, rate=None, minutes=0.01, belief_timeout_s=0.5)
+    node.run(bus.peer("sim"), threading.Event())
+    assert len(clocks) == 12 and node.belief_timeouts == 0
 
 
 @pytest.mark.parametrize("filter_, timeouts", [("answers", 0), ("silent", 12), ("none", 0)])

@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from layers.transport import codec
 from layers.transport.bus import MemoryBus
-from layers.transport.fault_injector import FaultInjector, inject_key
+from layers.transport.fault_injector import FaultInjector, Unwaited, inject_key, touched
 from layers.transport.link_faults import FaultSpecError, LinkFault, LinkFaults
 from layers.transport.messages import Clock, FaultEvent, Speech
 
@@ -147,3 +147,34 @@ def test_a_late_injector_receives_the_active_fault():
     bus.subscribe("clock", Clock, got.append)
     late.publish("clock", Clock(stamp_ns=1))
     assert got == []
+
+
+def test_what_a_fault_effect_says_is_not_to_be_waited_for():
+    keys = ("control/speech", "control/activity", "filter/belief")
+    delay = FaultEvent(stamp_ns=0, kind="delay", target="control/*", params={"id": "d", "process": "speech"})
+    offset = FaultEvent(stamp_ns=0, kind="clock_offset", target="speech",
+                        params={"id": "o", "process": "speech", "keys": "control/speech=1"})
+    dup = FaultEvent(stamp_ns=0, kind="duplicate", target="control/**", params={"id": "u", "process": "speech"})
+    assert touched(delay, keys) == ("control/speech", "control/activity")
+    assert touched(offset, keys) == ("control/speech",)
+    assert touched(dup, keys) == ()                 # a duplicate loses nothing
+    u = Unwaited(keys)
+    assert u.on_effect(offset) and "control/speech" in u and "control/activity" not in u
+    assert not u.on_effect(dup) and not u.on_effect(offset)
+    ended = FaultEvent(stamp_ns=9, kind="clock_offset", target="speech", active=False,
+                       params={"id": "o", "process": "speech", "keys": "control/speech=40"})
+    assert u.on_effect(ended) and "control/speech" not in u and u.faults == {}
+    with pytest.raises(ValueError, match="no string 'id'"):
+        u.on_effect(FaultEvent(stamp_ns=0, kind="drop", target="filter/belief"))
+
+
+def test_the_start_of_an_effect_names_the_key_it_touched():
+    bus = MemoryBus(process="inject")
+    pub = bus.peer("speech")
+    FaultInjector(pub).attach()
+    effects = []
+    bus.subscribe("faults/effect/*", FaultEvent, effects.append)
+    fault = LinkFault("c1", "clock_offset", "speech", start_ns=0, offset_ns=-100 * MS)
+    bus.publish(inject_key("c1"), fault.event(0))
+    pub.publish("control/speech", codec.decode(speech(50), Speech))
+    assert effects[0].active and effects[0].params["keys"] == "control/speech=1"
