@@ -60,18 +60,28 @@ def report_entry(summary: dict) -> dict:
     return out
 
 
+def recorded_trace(path: Path | str, keys=None):
+    """The :class:`~layers.experiment.trace.Trace` of a recording (``keys``: default the belief
+    scoring's, :data:`~layers.experiment.trace.BELIEF_KEYS`), with the run's metadata; raises
+    :class:`~layers.transport.recording.RecordingError` naming the file."""
+    from layers.experiment import trace as trace_mod
+    from layers.transport.recording import read_recording, run_metadata
+
+    _, rows = read_recording(path)
+    return trace_mod.from_rows(rows, keys=trace_mod.BELIEF_KEYS if keys is None else keys, run=run_metadata(path))
+
+
 def cmd_report(args: argparse.Namespace) -> int:
-    from layers.experiment import plots, tables, trace as trace_mod
+    from layers.experiment import plots, tables
     from layers.experiment.belief import score_beliefs
     from layers.experiment.score import score
-    from layers.transport.recording import RecordingError, read_recording, run_metadata
+    from layers.transport.recording import RecordingError
 
     try:
-        _, rows = read_recording(args.file)
-        run = run_metadata(args.file)
+        trace = recorded_trace(args.file)
     except RecordingError as e:
         raise CommandError(str(e)) from None
-    trace = trace_mod.from_rows(rows, keys=trace_mod.BELIEF_KEYS, run=run)
+    run = trace.run
     if not trace.intents:
         raise CommandError(f"{args.file}: no sim/truth/intent messages: a recording of a simulated run is needed "
                            "(the score is computed from the simulator's ground truth)")
@@ -214,10 +224,7 @@ def _run_job(job: _Job, updates=None) -> dict:
 
 def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
     """``layers launch`` of ``spec`` recorded to a temporary file (or ``keep``), read back as a trace."""
-    from layers.experiment import trace as trace_mod
-    from layers.experiment.trace import BELIEF_KEYS
     from layers.runtime import launch
-    from layers.transport.recording import read_recording
 
     with tempfile.TemporaryDirectory(prefix="layers-experiment-") as tmp:
         record = keep if keep is not None else Path(tmp) / "run.mcap"
@@ -231,8 +238,8 @@ def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
         failed = {n: p["exit"] for n, p in summary["processes"].items() if p["exit"] not in (0, None, -15)}
         if failed or summary["events"]:
             raise RuntimeError(f"distributed run {spec} failed: exits {failed}, events {summary['events']}")
-        _, rows = read_recording(record)
-        trace = trace_mod.from_rows(rows, keys=BELIEF_KEYS, run=run)
+        trace = recorded_trace(record)
+        trace.run = run
         rejected = {n: p["rejected_reasons"] for n, p in summary["processes"].items() if p["rejected_reasons"]}
     return trace, rejected
 

@@ -164,12 +164,11 @@ SCORE_KEYS = ("correct", "incorrect", "reassurance", "people", "served", "unserv
 def _score(record: Path) -> dict | None:
     """A recorded simulated run's counts, scored from its ground truth as ``layers report`` does
     (None for a recording without ``sim/truth``: no simulator, or another robot)."""
+    from layers.experiment.commands import recorded_trace
     from layers.experiment.score import score
-    from layers.experiment.trace import from_rows
-    from layers.transport.recording import read_recording, run_metadata
+    from layers.experiment.trace import KEYS
 
-    _, rows = read_recording(record)
-    trace = from_rows(rows, run=run_metadata(record))
+    trace = recorded_trace(record, keys=KEYS)
     if not trace.intents:
         return None
     s = score(trace).summary()
