@@ -2,7 +2,7 @@
 
 The core is every module of ``layers/pomdp``, ``kb``, ``filter``, ``sequencer``, ``reasoner`` and
 ``control`` but the ``node.py`` files, which wire a core to a bus; of our other modules it may use
-only the ground floor (``layers/suggest.py``, ``clock.py``, ``controllers.py``), never a ring above
+only the ground floor (``layers/suggest.py``, ``clock.py``, ``controllers.py``, ``errors.py``), never a ring above
 it (runtime, experiment, faults, viz). The imports are read with
 :mod:`ast` (nothing is imported) and followed through our own modules, so a core module that
 imports a helper which imports the transport is caught with the chain that leads there.
@@ -17,7 +17,7 @@ REPO = Path(__file__).resolve().parents[1]
 CORE = ("pomdp", "kb", "filter", "sequencer", "reasoner", "control")
 FORBIDDEN = ("zenoh", "mcap", "sim", "layers.transport", "layers.cli")
 """Module prefixes the core must not reach; the CLI is also every ``commands`` module (below)."""
-GROUND_FLOOR = ("layers.suggest", "layers.clock", "layers.controllers")
+GROUND_FLOOR = ("layers.suggest", "layers.clock", "layers.controllers", "layers.errors")
 """Our modules outside the core that the core may use: they import nothing of ours but each other."""
 PER_TICK = ("filter", "sequencer", "reasoner/controller.py")
 """Cores that run once a tick on simulated time: no wall clock, no global random state, no thread,

@@ -20,6 +20,8 @@ from functools import lru_cache
 from pathlib import Path
 from typing import Sequence
 
+from layers.errors import PartsError
+
 Key = tuple[str | int, ...]
 
 _HEADER = re.compile(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]\]?\s*(#.*)?$")
@@ -40,8 +42,10 @@ def _display(path: Path) -> str:
     return str(path) if rel.startswith("..") else rel
 
 
-class KbError(ValueError):
+class KbError(PartsError):
     """A knowledge-base file is malformed; the message names the file, line and key."""
+
+    _parts = ("path", "key", "problem", "line")
 
     def __init__(self, path: Path | str | None, key: Key | str | None, problem: str, line: int | None = None) -> None:
         self.path = Path(path) if path is not None else None
@@ -55,10 +59,6 @@ class KbError(ValueError):
             where += f":{line}"
         text = f"{where}: [{self.key}] {problem}" if self.key else f"{where}: {problem}"
         super().__init__(text)
-
-    def __reduce__(self):
-        # raised in a worker process (layers experiment --jobs), it must unpickle in the parent
-        return (type(self), (self.path, self.key, self.problem, self.line))
 
 
 def _split_dotted(text: str) -> list[str]:

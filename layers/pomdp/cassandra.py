@@ -61,6 +61,7 @@ from typing import Iterator
 import numpy as np
 import scipy.sparse as sp
 
+from layers.errors import PartsError
 from layers.pomdp.model import TOLERANCE, ModelError, Pomdp
 from layers.suggest import suggest
 
@@ -79,15 +80,14 @@ _KIND = {"T": ("action", "state", "state"), "O": ("action", "state", "observatio
          "R": ("action", "state", "state", "observation")}
 
 
-class CassandraError(ValueError):
+class CassandraError(PartsError):
     """A ``.POMDP`` file is malformed: ``file:line: what was wrong and what was expected``."""
+
+    _parts = ("file", "line", "message")
 
     def __init__(self, file: str, line: int | None, message: str) -> None:
         super().__init__(f"{file}:{line}: {message}" if line is not None else f"{file}: {message}")
         self.file, self.line, self.message = file, line, message
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.file, self.line, self.message))
 
 
 # ----------------------------------------------------------------------------------------

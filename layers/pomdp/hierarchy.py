@@ -26,22 +26,22 @@ from dataclasses import dataclass, field
 from types import MappingProxyType
 from typing import Mapping, Sequence
 
+from layers.errors import PartsError
 from layers.suggest import suggest
 
 Key = tuple[str | int, ...]
 
 
-class HierarchyError(ValueError):
+class HierarchyError(PartsError):
     """A hierarchy is malformed; ``key`` is the path of the entry at fault (``("tasks", "serve")``)."""
+
+    _parts = ("key", "problem")
 
     def __init__(self, key: Key, problem: str) -> None:
         self.key = tuple(key)
         self.problem = problem
         text = ".".join(str(k) for k in self.key)
         super().__init__(f"[{text}] {problem}" if text else problem)
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.key, self.problem))
 
 
 @dataclass(frozen=True)

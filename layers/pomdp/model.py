@@ -20,6 +20,7 @@ from typing import Sequence
 import numpy as np
 import scipy.sparse as sp
 
+from layers.errors import PartsError
 from layers.suggest import suggest
 
 TOLERANCE = 1e-6
@@ -32,8 +33,10 @@ class ModelError(ValueError):
     """A model is malformed; the message names the array, the index and the names."""
 
 
-class ImpossibleObservation(ValueError):
+class ImpossibleObservation(PartsError):
     """An observation has probability zero under the current belief and action."""
+
+    _parts = ("action", "observation")
 
     def __init__(self, action: str, observation: str) -> None:
         super().__init__(
@@ -42,9 +45,6 @@ class ImpossibleObservation(ValueError):
         )
         self.action = action
         self.observation = observation
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.action, self.observation))
 
 
 def _names(kind: str, names: Sequence[str]) -> tuple[str, ...]:

@@ -76,6 +76,7 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
+from layers.errors import PartsError
 from layers.pomdp.hpomdp import HierarchicalPolicy, LocalPolicy
 from layers.pomdp.model import Pomdp
 from layers.pomdp.policy import AlphaPolicy
@@ -97,17 +98,16 @@ whose shape does not fit in memory (MemoryError, ValueError), an array header th
 Python literal (SyntaxError, or tokenize.TokenError from numpy's fallback header parser) ..."""
 
 
-class PolicyFileError(ValueError):
+class PolicyFileError(PartsError):
     """A policy file is malformed or does not fit the model; names the file and the place."""
+
+    _parts = ("path", "where", "problem")
 
     def __init__(self, path: str | PathLike, where: str, problem: str) -> None:
         super().__init__(f"{path}: {where}: {problem}")
         self.path = Path(path)
         self.where = where
         self.problem = problem
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.path, self.where, self.problem))
 
 
 # ----------------------------------------------------------------------------------------

@@ -31,6 +31,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable, Mapping
 
+from layers.errors import PartsError
 from layers.pomdp import hpomdp, policy_file, solvers
 from layers.pomdp.hpomdp import HierarchicalPolicy, with_meta
 from layers.pomdp.model import Pomdp, fingerprint
@@ -51,16 +52,15 @@ SOURCES = ("file", "cache", "kb", "solved")
 """Where a policy came from (the reasoner adds "improved" for one swapped in by --improve)."""
 
 
-class PolicyMismatch(ValueError):
+class PolicyMismatch(PartsError):
     """A policy file does not belong to the model; names the file and the difference."""
+
+    _parts = ("path", "problem")
 
     def __init__(self, path: str | os.PathLike, problem: str) -> None:
         super().__init__(f"{path}: {problem}")
         self.path = Path(path)
         self.problem = problem
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.path, self.problem))
 
 
 @dataclass(frozen=True)

@@ -19,6 +19,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 from typing import Collection, Mapping, Union
 
+from layers.errors import PartsError
 from layers.suggest import suggest
 from layers.sequencer.tick import Context, State
 
@@ -134,16 +135,15 @@ def evaluate(cond: Condition, ctx: Context, results: Mapping[str, str] = Mapping
         raise EvalError(f"condition '{cond.text}': {exc}") from None
 
 
-class ConditionError(ValueError):
+class ConditionError(PartsError):
     """A condition does not parse or names something unknown."""
+
+    _parts = ("text", "problem", "column")
 
     def __init__(self, text: str, problem: str, column: int | None = None) -> None:
         at = f" at column {column + 1}" if column is not None else ""
         super().__init__(f"condition '{text}': {problem}{at}")
         self.text, self.problem, self.column = text, problem, column
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.text, self.problem, self.column))
 
 
 _TOKEN = re.compile(r"""\s*(?:

@@ -39,6 +39,7 @@ from mcap.records import Channel, Message as McapMessage, Metadata
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
+from layers.errors import PartsError
 from layers.transport import codec, keyexpr, registry
 from layers.transport.messages import Clock, Message
 
@@ -174,15 +175,14 @@ def record(bus, path: str | Path) -> tuple[Recorder, Callable[[], None]]:
     return recorder, stop
 
 
-class RecordingError(ValueError):
+class RecordingError(PartsError):
     """An MCAP file is not a layers recording; names the file and the problem."""
+
+    _parts = ("path", "problem")
 
     def __init__(self, path: Path, problem: str) -> None:
         super().__init__(f"{path}: {problem}")
         self.path, self.problem = path, problem
-
-    def __reduce__(self):   # so that it crosses a process pool intact
-        return (type(self), (self.path, self.problem))
 
 
 MALFORMED = (McapError, EOFError, ValueError, struct.error, zstandard.ZstdError, OSError, KeyError, IndexError)
