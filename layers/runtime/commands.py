@@ -44,7 +44,7 @@ EPILOG_RECORD = """examples:
   layers record --control split      (a recorder that runs: start a new file; also status, pause, resume)
 """
 EPILOG_REPLAY = """examples:
-  layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447
+  layers replay run.mcap --rate 1 --connect tcp/127.0.0.1:7447   (a split recording: run-001.mcap ... with it)
   layers replay run.mcap --rate max --include 'control/**' --include clock
   layers replay run.mcap --remap filter/belief=filter/belief --start 30 --duration 60 --loop
   layers replay run.mcap -r 2 -l --start-offset 30 --playback-duration 60 -p   (ros2 bag play's spelling)
@@ -326,11 +326,13 @@ def cmd_check(args: argparse.Namespace) -> int:
     from layers.reasoner import node as reasoner_node
     from layers.reasoner.controller import ControllerError
     from layers.runtime import check
-    from layers.transport.recording import RecordingError, read_recording, run_metadata
+    from layers.runtime.replay_node import recording_files
+    from layers.transport.recording import RecordingError, read_recordings, run_metadata
 
+    files = recording_files(args.file)
     try:
-        namespace, rows = read_recording(args.file)
-        run = run_metadata(args.file)
+        namespace, rows = read_recordings(files)
+        run = run_metadata(files[0])
     except RecordingError as e:
         raise _cli_error(str(e)) from None
     # a flag given wins; else what the recording says of its run; else the defaults
@@ -351,7 +353,8 @@ def cmd_check(args: argparse.Namespace) -> int:
     except (ControllerError, FileNotFoundError, ValueError) as e:
         raise _cli_error(f"--check: {e}") from None
     result = check.check(rows, namespace, node, decide)
-    print(f"{args.file}: scenario '{args.scenario}', filter mode {mode}, controller {args.controller}, {policy}")
+    print(f"{', '.join(map(str, files))}: scenario '{args.scenario}', filter mode {mode}, "
+          f"controller {args.controller}, {policy}")
     print(result.format())
     return 0 if result.ok else 1
 
@@ -362,10 +365,10 @@ def cmd_replay(args: argparse.Namespace) -> int:
     from layers.transport.recording import RecordingError
 
     if args.control is not None:
-        if args.file is not None or args.check:
+        if args.file or args.check:
             raise _cli_error("replay --control talks to a replay that runs: give no FILE.mcap and no --check")
         return control(args, "replay/control", args.control)
-    if args.file is None:
+    if not args.file:
         raise _cli_error("replay: FILE.mcap is required (or --control CMD, for a replay that runs)")
     if getattr(args, "check", False):
         return cmd_check(args)

@@ -39,7 +39,7 @@ from layers.transport import codec, keyexpr
 from layers.transport.bus import Bus
 from layers.transport.messages import Clock, Control, ControlState
 from layers.transport.node import Node
-from layers.transport.recording import Recorder
+from layers.transport.recording import Recorder, part_path
 
 log = logging.getLogger(__name__)
 
@@ -149,13 +149,10 @@ class RecorderNode(Node):
 
     # -- writing (the node's thread) --------------------------------------------------------------
 
-    def _part_path(self, i: int) -> Path:
-        return self.path if i == 0 else self.path.with_name(f"{self.path.stem}-{i:03d}{self.path.suffix}")
-
     def _open_part(self, namespace: str) -> Recorder:
         if self._recorder is not None:
             self._close_part()
-        path = self._part_path(len(self.parts))
+        path = part_path(self.path, len(self.parts))
         rec = self._recorder = Recorder(path, namespace, run=self.run_info)
         self._part_drops: dict[str, int] = {}
         self.parts.append(path)

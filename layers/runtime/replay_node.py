@@ -1,5 +1,9 @@
 """The ``replay`` process: republish a recording on a live bus, with its simulated timing.
 
+The recording is one file or several played as one, merged in log-time order (the parts of a
+split recording: ``layers replay run.mcap`` plays ``run-001.mcap`` ... with it, as ``ros2 bag
+play`` plays every file of a bag; :func:`recording_files`).
+
 Message ``i`` (log time ``t_i``, simulated) is published at wall time
 ``w_0 + (t_i - t_first) / rate`` (``rate`` = simulated seconds per wall second; ``None`` = as
 fast as possible, in order), where ``w_0`` moves forward by the time spent paused. The recorded
@@ -30,7 +34,7 @@ from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus
 from layers.transport.messages import Clock, Control, ControlState
 from layers.transport.node import Node
-from layers.transport.recording import read_recording
+from layers.transport.recording import read_recordings, split_parts
 
 log = logging.getLogger(__name__)
 
@@ -55,14 +59,15 @@ class ReplayNode(Node):
     name = "replay"
 
     def __init__(
-        self, path: str | Path, rate: float | None = 1.0, loop: bool = False, start_s: float = 0.0,
+        self, path: str | Path | Sequence[str | Path], rate: float | None = 1.0, loop: bool = False, start_s: float = 0.0,
         duration_s: float | None = None, include: Sequence[str] = ("**",), exclude: Sequence[str] = (),
         remap: Sequence[tuple[str, str]] = (), paused: bool = False,
     ) -> None:
-        self.path = Path(path)
+        self.paths = [Path(path)] if isinstance(path, (str, Path)) else [Path(p) for p in path]
+        self.path = self.paths[0]
         self.rate = rate
         self.loop = loop
-        self.namespace, rows = read_recording(self.path)
+        self.namespace, rows = read_recordings(self.paths)
         include = tuple(keyexpr.check(k) for k in (include or ("**",)))
         exclude = tuple(keyexpr.check(k) for k in exclude)
         self.remap = tuple(remap)
@@ -115,7 +120,7 @@ class ReplayNode(Node):
         return ControlState(
             stamp_ns=self._now_ns, process=self.name,
             state="paused" if self._paused else ("finished" if self.played >= len(self.rows) else "playing"),
-            detail={"path": str(self.path), "played": self.played, "total": len(self.rows),
+            detail={"path": ",".join(map(str, self.paths)), "played": self.played, "total": len(self.rows),
                     "loops": self.loops, "rate": self.rate or 0.0},
         )
 
@@ -163,14 +168,17 @@ class ReplayNode(Node):
 
     def summary(self) -> str:
         span = (self.rows[-1][0] - self.rows[0][0]) / 1e9 if self.rows else 0.0
-        return (f"replayed {self.played} of {len(self.rows)} messages ({span:.1f} s simulated) from {self.path}"
+        return (f"replayed {self.played} of {len(self.rows)} messages ({span:.1f} s simulated) from "
+                f"{', '.join(map(str, self.paths))}"
                 + (f", {self.loops} loops" if self.loops else ""))
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     from layers.runtime.recorder_node import add_selection_arguments
 
-    parser.add_argument("file", metavar="FILE.mcap", nargs="?", help="a recording of layers' recorder")
+    parser.add_argument("file", metavar="FILE.mcap", nargs="*",
+                        help="a recording of layers' recorder (one file with the parts of its split recording, "
+                             "FILE-001.mcap ..., if there are any; or several files, played as one)")
     parser.add_argument("-r", "--rate", type=parse_rate, default=1.0, metavar="R|max",
                         help="simulated seconds per wall second, or 'max' (default 1)")
     parser.add_argument("-l", "--loop", action="store_true", help="start again at the end")
@@ -186,9 +194,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="start paused (then: layers replay --control resume|step)")
 
 
-def make_node(args: argparse.Namespace) -> ReplayNode:
-    if args.file is None:
+def recording_files(files: Sequence[str | Path]) -> list[Path]:
+    """The files of the recording named on the command line: one file and the parts of its split
+    recording that follow it on disk, or the files given."""
+    if not files:
         raise ValueError("replay: FILE.mcap is required (or --control CMD, for a replay that runs)")
-    return ReplayNode(args.file, rate=args.rate, loop=args.loop, start_s=args.start, duration_s=args.duration,
+    paths = split_parts(files[0]) if len(files) == 1 else [Path(f) for f in files]
+    if len(paths) > 1:
+        log.info("replaying %d files as one recording: %s", len(paths), ", ".join(map(str, paths)))
+    return paths
+
+
+def make_node(args: argparse.Namespace) -> ReplayNode:
+    return ReplayNode(recording_files(args.file), rate=args.rate, loop=args.loop, start_s=args.start, duration_s=args.duration,
                       include=args.include or ("**",), exclude=args.exclude or (), remap=args.remap,
                       paused=args.paused)

@@ -19,7 +19,9 @@ under its reason and skipped.
 
 Reading: :func:`read_recording` gives the ``(log_time_ns, relative key, data)`` of every message
 (a file whose recorder was killed is recovered chunk by chunk up to the first incomplete one),
-:func:`run_metadata` what the file says of its run, :func:`recording_info` its channels and
+:func:`read_recordings` the same of several files as one recording (the parts of a split
+recording: part 0 is the path recorded to, part ``i`` is ``{stem}-{i:03d}{suffix}``,
+:func:`part_path`, :func:`split_parts`), :func:`run_metadata` what the file says of its run, :func:`recording_info` its channels and
 counts. A file that is not a recording of ours raises :class:`RecordingError`, naming it.
 """
 
@@ -218,6 +220,38 @@ def read_recording(path: str | Path) -> tuple[str, list[tuple[int, str, bytes]]]
         raise RecordingError(path, f"metadata '{METADATA_NAME}': namespace: {e}") from None
     rows.sort(key=lambda r: (r[0], r[1]))
     return namespace, [(t, _relative(path, namespace, topic), data) for t, _, topic, data in rows]
+
+
+def part_path(path: str | Path, i: int) -> Path:
+    """Part ``i`` of a split recording whose part 0 is ``path``: ``{stem}-{i:03d}{suffix}``."""
+    path = Path(path)
+    return path if i == 0 else path.with_name(f"{path.stem}-{i:03d}{path.suffix}")
+
+
+def split_parts(path: str | Path) -> list[Path]:
+    """``path`` and the parts of its split recording that follow it on disk (1, 2, ... up to the
+    first one missing)."""
+    parts = [Path(path)]
+    while (nxt := part_path(path, len(parts))).is_file():
+        parts.append(nxt)
+    return parts
+
+
+def read_recordings(paths) -> tuple[str, list[tuple[int, str, bytes]]]:
+    """Several files read as one recording (:func:`read_recording` of each, merged in log-time
+    order): the parts of a split recording. They must share a namespace."""
+    paths = [Path(p) for p in paths]
+    if not paths:
+        raise ValueError("read_recordings: no file given")
+    namespace, rows = read_recording(paths[0])
+    for path in paths[1:]:
+        other, more = read_recording(path)
+        if other != namespace:
+            raise RecordingError(path, f"namespace '{other}', but {paths[0]} has '{namespace}': not parts of one "
+                                       "recording")
+        rows += more
+    rows.sort(key=lambda r: (r[0], r[1]))
+    return namespace, rows
 
 
 def _relative(path: Path, namespace: str, topic: str) -> str:

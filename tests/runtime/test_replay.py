@@ -10,17 +10,25 @@ import pytest
 from layers.runtime.replay_node import ReplayNode
 from layers.transport import codec, messages as m
 from layers.transport.bus import MemoryBus
-from layers.transport.recording import Recorder
+from layers.transport.recording import Recorder, RecordingError, part_path
 from layers.transport.zenoh_bus import wait_for
 
 STEP_NS = 50_000_000
 
 
-def make_recording(path, n: int = 21, with_clock: bool = True) -> list[tuple[str, bytes]]:
-    """``n`` clock ticks 50 ms apart (1 s of simulated time for 21), a skill status after each."""
+def make_recording(path, n: int = 21, with_clock: bool = True, parts: int = 1) -> list[tuple[str, bytes]]:
+    """``n`` clock ticks 50 ms apart (1 s of simulated time for 21), a skill status after each;
+    in ``parts`` files named as the recorder names the parts of a split recording."""
+    rows = []
+    for part in range(parts):
+        rows += _write(part_path(path, part), range(part * n // parts, (part + 1) * n // parts), with_clock)
+    return rows
+
+
+def _write(path, ticks, with_clock: bool) -> list[tuple[str, bytes]]:
     rows = []
     with Recorder(path) as rec:
-        for i in range(n):
+        for i in ticks:
             t = i * STEP_NS
             items = [("clock", codec.encode(m.Clock(stamp_ns=t)))] if with_clock else []
             items.append(("control/skill/drive/status", codec.encode(
@@ -44,10 +52,11 @@ def collect(client):
     return got
 
 
-@pytest.mark.parametrize("rate", ["max", "2"])
-def test_replay_republishes_with_the_recorded_timing(spawn, router, client, tmp_path, rate):
+@pytest.mark.parametrize("rate, parts", [("max", 1), ("2", 1), ("max", 3)])
+def test_replay_republishes_with_the_recorded_timing(spawn, router, client, tmp_path, rate, parts):
+    """Also a split recording (rec.mcap, rec-001.mcap, rec-002.mcap) named by its first file."""
     path = tmp_path / "rec.mcap"
-    rows = make_recording(path)
+    rows = make_recording(path, parts=parts)
     got = collect(client)
     proc = spawn("replay", str(path), "--rate", rate, "--connect", router)
     assert proc.wait(30.0) == 0, proc.output
@@ -58,6 +67,16 @@ def test_replay_republishes_with_the_recorded_timing(spawn, router, client, tmp_
         span = got[-1][0] - got[0][0]
         assert span >= 1.0 / 2 * 0.95  # 1 s simulated at 2x: at least 0.5 s of wall time
     assert "replayed 42 of 42 messages" in proc.output
+
+
+def test_several_files_play_as_one_recording_of_one_namespace(tmp_path):
+    make_recording(tmp_path / "a.mcap", n=4, parts=2)
+    node = ReplayNode([tmp_path / "a-001.mcap", tmp_path / "a.mcap"], rate=None)   # merged in log-time order
+    assert [t for t, _, _ in node.rows] == sorted(t for t, _, _ in node.rows) and len(node.rows) == 8
+    with Recorder(tmp_path / "other.mcap", "elsewhere") as rec:
+        rec.write("clock", codec.encode(m.Clock(stamp_ns=0)), log_time_ns=0)
+    with pytest.raises(RecordingError, match="other.mcap: namespace 'elsewhere', but .*a.mcap has 'robot'"):
+        ReplayNode([tmp_path / "a.mcap", tmp_path / "other.mcap"])
 
 
 def test_replay_node_selects_remaps_and_makes_a_clock(tmp_path):
