@@ -1,3 +1,4 @@
+# PYTHON_ARGCOMPLETE_OK
 """The ``layers`` command: one entry point, one subcommand per job.
 
 Only this module (and each layer's ``node.py``) touches files, the clock and the terminal; the
@@ -20,6 +21,8 @@ from typing import Sequence
 os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
 
 import numpy as np  # noqa: E402
+
+from layers.runtime.vocabulary import scenario_argument  # noqa: E402
 
 log = logging.getLogger("layers")
 
@@ -370,13 +373,15 @@ def build_parser() -> argparse.ArgumentParser:
     kc = ksub.add_parser("check", help="load, compile and report sizes, non-zeros and the rules' effect",
                          epilog="example:\n  layers kb check kb/waiter\n  layers kb check waiter --json",
                          formatter_class=argparse.RawDescriptionHelpFormatter)
-    kc.add_argument("scenario", metavar="SCENARIO", help="a scenario directory (kb/waiter) or name (waiter)")
+    scenario_argument(kc.add_argument("scenario", metavar="SCENARIO",
+                                       help="a scenario directory (kb/waiter) or name (waiter)"))
     kc.add_argument("--json", action="store_true", help="print one JSON object: states, actions, observations, ...")
     kc.set_defaults(func=cmd_kb_check)
     ke = ksub.add_parser("export", help="write the compiled model in Cassandra's .POMDP format",
                          epilog="example:\n  layers kb export kb/waiter --format pomdp waiter.pomdp",
                          formatter_class=argparse.RawDescriptionHelpFormatter)
-    ke.add_argument("scenario", metavar="SCENARIO", help="a scenario directory (kb/waiter) or name (waiter)")
+    scenario_argument(ke.add_argument("scenario", metavar="SCENARIO",
+                                       help="a scenario directory (kb/waiter) or name (waiter)"))
     ke.add_argument("--format", choices=["pomdp"], default="pomdp", help="output format (Cassandra's .POMDP)")
     ke.add_argument("out", metavar="OUT", help="the file to write")
     ke.set_defaults(func=cmd_kb_export)
@@ -394,6 +399,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     parser = build_parser()
+    _complete(parser)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.DEBUG if args.verbose else logging.WARNING,
                         format="%(levelname)s %(name)s: %(message)s")
@@ -411,6 +417,16 @@ def main(argv: Sequence[str] | None = None) -> int:
     except BrokenPipeError:  # output piped into head and closed early
         sys.stderr.close()
         return 0
+
+
+def _complete(parser: argparse.ArgumentParser) -> None:
+    """Shell completion: when the shell asks (``_ARGCOMPLETE`` set by ``register-python-argcomplete
+    layers``), print the completions and exit; otherwise nothing."""
+    if "_ARGCOMPLETE" not in os.environ:
+        return
+    import argcomplete
+
+    argcomplete.autocomplete(parser)
 
 
 if __name__ == "__main__":

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
 from pathlib import Path
@@ -103,3 +104,18 @@ def test_horizon_is_an_h_step_problem_for_exact_and_refused_for_discounted_bound
     assert r["lower"] == pytest.approx(-1.0) and r["alpha_vectors"] == 3  # listen, open-left, open-right
     assert main(["solve", TIGER, "--solver", "qmdp", "--horizon", "3"]) == 2
     assert "computes infinite-horizon bounds" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("line, expected", [
+    ("layers rep", {"replay", "report"}),
+    ("layers launch waiter --controller ", {"fsm", "mdp", "pomdp", "fpomdp", "hpomdp"}),
+    ("layers kb check wa", {"waiter"}),
+])
+def test_the_shell_completes_commands_flags_and_scenarios(tmp_path, line, expected):
+    """What bash gets after ``eval "$(register-python-argcomplete layers)"`` (argcomplete's protocol)."""
+    out = tmp_path / "completions"
+    env = {**os.environ, "_ARGCOMPLETE": "1", "COMP_LINE": line, "COMP_POINT": str(len(line)),
+           "_ARGCOMPLETE_IFS": "\n", "_ARGCOMPLETE_STDOUT_FILENAME": str(out)}
+    done = subprocess.run([sys.executable, "-m", "layers.cli"], env=env, capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert {w.strip() for w in out.read_text().split("\n") if w.strip()} == expected

@@ -233,11 +233,12 @@ def launch_system(args: argparse.Namespace, record: Path | None) -> int:
 
 
 def _add_launch_arguments(p: argparse.ArgumentParser, demo: bool) -> None:
-    from layers.runtime.vocabulary import add_run_flags
+    from layers.runtime.vocabulary import add_run_flags, scenario_argument
     from layers.transport import registry
 
     if not demo:
-        p.add_argument("scenario", metavar="SCENARIO", help="a scenario (layers kb list), e.g. waiter")
+        scenario_argument(p.add_argument("scenario", metavar="SCENARIO",
+                                         help="a scenario (layers kb list), e.g. waiter"))
         add_run_flags(p, ("controller", "seed", "rate", "minutes", "world", "speech_backend"))
         p.add_argument("--record", metavar="FILE.mcap", help="record everything to FILE.mcap")
     else:

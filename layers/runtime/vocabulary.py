@@ -93,6 +93,20 @@ RUN_FLAGS: dict[str, RunFlag] = {f.name: f for f in (
 )}
 
 
+def complete_scenarios(prefix: str = "", **_: Any) -> list[str]:
+    """Shell completion of a scenario argument (argcomplete's completer protocol): the names of
+    the scenarios on the search path (``layers kb list``) starting with ``prefix``."""
+    from layers.kb.library import scenarios
+
+    return [s.name for s in scenarios() if s.name.startswith(prefix)]
+
+
+def scenario_argument(action: argparse.Action) -> argparse.Action:
+    """``action`` (a scenario argument) completed with the known scenario names."""
+    setattr(action, "completer", complete_scenarios)
+    return action
+
+
 def add_run_flags(parser: argparse.ArgumentParser, names: tuple[str, ...], title: str = "the run",
                   **defaults: Any) -> None:
     """Add the run flags ``names`` (keys of :data:`RUN_FLAGS`) to ``parser``, in one group;
@@ -104,7 +118,9 @@ def add_run_flags(parser: argparse.ArgumentParser, names: tuple[str, ...], title
         if name in defaults:
             kwargs["default"] = defaults[name]
             kwargs["help"] = kwargs["help"].split(" (default")[0] + " (default: %(default)s)"
-        g.add_argument(f.flag, dest=f.dest, **kwargs)
+        action = g.add_argument(f.flag, dest=f.dest, **kwargs)
+        if name == "scenario":
+            scenario_argument(action)
 
 
 def values(args: argparse.Namespace) -> dict[str, object]:
