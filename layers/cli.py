@@ -27,15 +27,15 @@ from layers.runtime.vocabulary import scenario_argument  # noqa: E402
 log = logging.getLogger("layers")
 
 EPILOG_SOLVE = """example:
-  layers solve kb/models/tiger.pomdp --out tiger.npz          (the default solver, hybrid)
-  layers solve Hallway2.pomdp --time-limit 10 --json
-  layers solve kb/models/tiger.pomdp --solver qmdp --out tiger-qmdp.npz
-  layers solve kb/models/taxi.pomdp --solver hpomdp --out taxi.npz      (kb/models/taxi.hierarchy.toml)
-  layers solve kb/waiter --solver hpomdp --out waiter-h.npz             (the scenario's [hierarchy])
+  layers solve tiger --out tiger.npz                (a shipped model by name: layers kb list; the default solver, hybrid)
+  layers solve tiger --solver qmdp --out tiger-qmdp.npz
+  layers solve taxi --solver hpomdp --out taxi.npz      (with the model's hierarchy, taxi.hierarchy.toml)
+  layers solve waiter --solver hpomdp --out waiter-h.npz      (a scenario: its rules, and its [hierarchy])
+  layers solve my/Hallway2.pomdp --time-limit 10 --json      (a .POMDP file of yours)
 """
 EPILOG_EVALUATE = """example:
-  layers evaluate kb/models/tiger.pomdp tiger.npz --runs 5000 --horizon 100 --seed 1
-  layers evaluate Hallway.pomdp hallway.policy --json     (a SARSOP .policy file)
+  layers evaluate tiger tiger.npz --runs 5000 --horizon 100 --seed 1     (after layers solve tiger --out tiger.npz)
+  layers evaluate my/Hallway.pomdp hallway.policy --json     (your model and a SARSOP .policy file)
 """
 
 
@@ -371,18 +371,19 @@ def build_parser() -> argparse.ArgumentParser:
     kl.add_argument("--json", action="store_true", help="print one JSON object: scenarios, models, search_path")
     kl.set_defaults(func=cmd_kb_list)
     kc = ksub.add_parser("check", help="load, compile and report sizes, non-zeros and the rules' effect",
-                         epilog="example:\n  layers kb check kb/waiter\n  layers kb check waiter --json",
+                         epilog="example:\n  layers kb check waiter\n  layers kb check ~/my-kb/kitchen --json   (a scenario directory of yours)",
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     scenario_argument(kc.add_argument("scenario", metavar="SCENARIO",
                                        help="a scenario directory (kb/waiter) or name (waiter)"))
     kc.add_argument("--json", action="store_true", help="print one JSON object: states, actions, observations, ...")
     kc.set_defaults(func=cmd_kb_check)
     ke = ksub.add_parser("export", help="write the compiled model in Cassandra's .POMDP format",
-                         epilog="example:\n  layers kb export kb/waiter --format pomdp waiter.pomdp",
+                         epilog="example:\n  layers kb export waiter --format pomdp waiter.pomdp",
                          formatter_class=argparse.RawDescriptionHelpFormatter)
     scenario_argument(ke.add_argument("scenario", metavar="SCENARIO",
                                        help="a scenario directory (kb/waiter) or name (waiter)"))
-    ke.add_argument("--format", choices=["pomdp"], default="pomdp", help="output format (Cassandra's .POMDP)")
+    ke.add_argument("--format", choices=["pomdp"], default="pomdp",
+                    help="output format (default: pomdp, Cassandra's .POMDP)")
     ke.add_argument("out", metavar="OUT", help="the file to write")
     ke.set_defaults(func=cmd_kb_export)
 

@@ -119,3 +119,43 @@ def test_the_shell_completes_commands_flags_and_scenarios(tmp_path, line, expect
     done = subprocess.run([sys.executable, "-m", "layers.cli"], env=env, capture_output=True, text=True, timeout=60)
     assert done.returncode == 0, done.stderr
     assert {w.strip() for w in out.read_text().split("\n") if w.strip()} == expected
+
+
+def _commands(parser, path=("layers",)):
+    """Every (sub)command parser of ``layers``, with its words."""
+    import argparse
+
+    yield path, parser
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sub in a.choices.items():
+                yield from _commands(sub, path + (name,))
+
+
+def test_every_help_shows_examples_and_defaults_and_names_only_files_that_ship():
+    import argparse
+    import re
+
+    from layers.cli import build_parser
+    from layers.kb.library import shipped
+    from layers.runtime import processes
+
+    leaves, quiet, missing = [], [], []
+    runs = [(("layers", "run", name), processes.parser(name)) for name in processes.PROCESSES]
+    for path, p in [*_commands(build_parser()), *runs]:
+        if any(isinstance(a, argparse._SubParsersAction) for a in p._actions):
+            continue
+        leaves.append(path)
+        if "example" not in (p.epilog or ""):
+            quiet.append(" ".join(path))
+        for a in p._actions:
+            if not a.option_strings or not a.help or a.default in (None, False, [], (), argparse.SUPPRESS):
+                continue
+            if "default" not in a.help:
+                quiet.append(f"{' '.join(path)} {a.option_strings[-1]} (default {a.default!r} not shown)")
+        text = " ".join([p.epilog or "", p.description or ""] + [a.help or "" for a in p._actions])
+        for ref in re.findall(r"(?<![\w/~-])kb/[\w/.-]*\w", text):   # the kb folder ships as layers.scenarios
+            if not (shipped() / ref.removeprefix("kb/")).exists():
+                missing.append(f"{' '.join(path)}: {ref}")
+    assert len(leaves) > 20   # every command and every process of layers run
+    assert quiet == [] and missing == []

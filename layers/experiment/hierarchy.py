@@ -36,13 +36,13 @@ from typing import Sequence
 
 import numpy as np
 
+from layers.kb.library import shipped
 from layers.pomdp import hpomdp, simulate, solvers
 from layers.pomdp.hierarchy import Hierarchy
 from layers.pomdp.model import Pomdp
 from layers.pomdp.policy import Policy
 
 METHODS = ("MDP", "H-POMDP", "POMDP")
-KB_MODELS = Path(__file__).resolve().parents[2] / "kb" / "models"
 
 EPILOG = """example:
   layers experiment hierarchy                          (all domains, 5000 runs each, prints table 1)
@@ -174,7 +174,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="its precision, the same for both (default 0.1)")
     parser.add_argument("--time-limit", type=float, default=None, metavar="SEC", help="limit of each solve")
     parser.add_argument("--seed", type=int, default=0, metavar="K", help="seed of the solvers and the runs")
-    parser.add_argument("--models", default=str(KB_MODELS), metavar="DIR", help="where the domain files are")
+    parser.add_argument("--models", default=None, metavar="DIR",
+                        help="where the domain files are (default: the shipped models' folder, layers kb list)")
     parser.add_argument("--plot", default="hierarchy-manufacturing.png", metavar="PNG",
                         help="where to draw figure 3 (manufacturing; default hierarchy-manufacturing.png)")
     parser.add_argument("--no-plot", action="store_true", help="draw no figure")
@@ -245,7 +246,7 @@ def run(args: argparse.Namespace) -> int:
                                                   "runs": args.runs, "seed": args.seed, "time_limit_s": args.time_limit}}
     for name in names:
         d = DOMAINS[name]
-        m, hs = _load(Path(args.models), d)
+        m, hs = _load(Path(args.models) if args.models else shipped() / "models", d)
         results["domains"][name] = compare(m, d, hs, solver=args.solver, precision=args.precision, runs=args.runs,
                                            seed=args.seed, time_limit_s=args.time_limit)
     figure = results["domains"].get("manufacturing")

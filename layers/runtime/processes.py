@@ -38,25 +38,27 @@ class Process:
     factory: str
     run_flags: tuple[str, ...]
     description: str = ""
+    example: str = ""
+    """Flags of a typical ``layers run NAME`` (its help's example, beside the router's endpoint)."""
 
 
 PROCESSES: dict[str, Process] = {p.name: p for p in (
     Process("sim", "sim.node:make_node", ("scenario", "seed", "rate", "minutes", "world"),
-            "the PyBullet world; owns simulated time"),
+            "the PyBullet world; owns simulated time", "--scenario waiter --seed 3 --rate max --minutes 2"),
     Process("speech", "sim.recognizer_node:make_speech_node", ("scenario", "seed", "world", "speech_backend"),
-            "the speech recogniser: n-best lists"),
+            "the speech recogniser: n-best lists", "--seed 3 --speech-backend sphinx"),
     Process("activity", "sim.recognizer_node:make_activity_node", ("scenario", "seed", "world"),
-            "the activity recogniser: distributions over activities"),
+            "the activity recogniser: distributions over activities", "--seed 3"),
     Process("filter", "layers.filter.node:make_node", ("scenario", "controller"),
-            "feature filters fused into the belief (20 Hz)"),
+            "feature filters fused into the belief (20 Hz)", "--controller fpomdp"),
     Process("reasoner", "layers.reasoner.node:make_node", ("scenario", "controller"),
-            "answers reasoner/decide from the policy"),
+            "answers reasoner/decide from the policy", "--controller pomdp"),
     Process("sequencer", "layers.sequencer.node:make_node", ("scenario", "controller"),
-            "runs each decision's Flexible Program"),
+            "runs each decision's Flexible Program", "--controller fpomdp"),
     Process("recorder", "layers.runtime.recorder_node:make_node", (),
-            "every key under the namespace into MCAP"),
+            "every key under the namespace into MCAP", "--out run.mcap --split-duration 600"),
     Process("viz", "layers.viz.node:make_node", ("scenario",),
-            "the run in Foxglove's schemas (viz/map, viz/scene, viz/tf, viz/log)"),
+            "the run in Foxglove's schemas (viz/map, viz/scene, viz/tf, viz/log)", "--scenario waiter"),
 )}
 """Process name -> :class:`Process` (DESIGN.md, "Processes"; ``router`` is not a node)."""
 
@@ -134,9 +136,12 @@ def parser(name: str) -> argparse.ArgumentParser:
     """The parser of ``layers run NAME``: the run flags it takes, its own flags, the transport flags."""
     from layers.transport import zenoh_bus
 
-    p = argparse.ArgumentParser(prog=f"layers run {name}", formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    example = f" {process(name).example}" if process(name).example else ""
+    p = argparse.ArgumentParser(prog=f"layers run {name}", formatter_class=argparse.RawDescriptionHelpFormatter,
                                 description=f"Run process '{name}' on a Zenoh bus until SIGINT/SIGTERM"
-                                + (f": {process(name).description}." if process(name).description else "."))
+                                + (f": {process(name).description}." if process(name).description else "."),
+                                epilog=f"example (a router first: layers router):\n"
+                                       f"  layers run {name}{example} --connect tcp/127.0.0.1:7447")
     p.add_argument("-v", "--verbose", action="store_true", help="log debug messages (and Zenoh's at info)")
     add_run_flags(p, run_flags(name))
     add = getattr(load_module(name), "add_arguments", None)
