@@ -16,7 +16,9 @@ without. For each it reports:
 - **memory**: the resident set size (``VmRSS``) of every process, sampled every ``--sample-s``
   wall seconds from ``/proc``: at the start (``--warmup-s`` after all are up), at the end (the
   last sample while running) and the largest, with the growth end/start; a restarted process
-  counts from its first incarnation's start to its last one's end;
+  counts from its first incarnation's start to its last one's end; also half way, so that a leak
+  (still growing in the second half) tells itself from a high-water mark; ``memory.png`` plots
+  every process's RSS over the run;
 - **scores**: ``layers report --json`` on each recording (layers.experiment's scoring from the
   ground truth), side by side.
 
@@ -233,17 +235,43 @@ def channel_counts(record: Path, restarted: set[str]) -> dict:
 
 
 def memory(samples: list, warmup_s: float) -> dict:
-    """Per process: RSS at the start (the first sample ``warmup_s`` after the system is up), at
-    the end (the last sample), the largest, and how many pids (incarnations) were seen."""
+    """Per process: RSS at the start (the first sample ``warmup_s`` after the system is up), half
+    way (the sample nearest the middle of start..end), at the end (the last sample), the largest,
+    and how many pids (incarnations) were seen. ``growth`` is end/start - 1 and ``late_growth``
+    end/middle - 1: a leak keeps growing in the second half, a high-water mark (a burst of huge
+    payloads, a cache filling once) does not."""
     out = {}
     for name in sorted({s[1] for s in samples}):
         mine = [s for s in samples if s[1] == name]
         warm = [s for s in mine if s[0] >= warmup_s] or mine
         start, end = warm[0], mine[-1]
-        out[name] = {"start_kB": start[3], "end_kB": end[3], "max_kB": max(s[3] for s in mine),
+        middle = min(warm, key=lambda s: abs(s[0] - (start[0] + end[0]) / 2))
+        out[name] = {"start_kB": start[3], "mid_kB": middle[3], "end_kB": end[3], "max_kB": max(s[3] for s in mine),
                      "start_wall_s": round(start[0]), "end_wall_s": round(end[0]), "pids": len({s[2] for s in mine}),
-                     "growth": end[3] / start[3] - 1.0}
+                     "growth": end[3] / start[3] - 1.0, "late_growth": end[3] / middle[3] - 1.0}
     return out
+
+
+def plot_memory(runs: dict[str, dict], path: Path) -> None:
+    """RSS over wall time, one panel per run, one line per process (incarnations joined)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(runs), figsize=(6.5 * len(runs), 4.2), squeeze=False, sharey=True)
+    for ax, (name, r) in zip(axes[0], runs.items()):
+        for proc in sorted({s[1] for s in r["samples"]}):
+            mine = [s for s in r["samples"] if s[1] == proc]
+            ax.plot([s[0] for s in mine], [s[3] / 1024 for s in mine], label=proc, lw=1.2)
+        ax.set_title(f"{name}: RSS per process")
+        ax.set_xlabel("wall s after all processes were up")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel("MB")
+    axes[0][-1].legend(fontsize=7, ncol=2)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
 
 
 def scores(record: Path, out: Path) -> dict:
@@ -264,7 +292,7 @@ def one(name: str, out: Path, args, plan: Path | None) -> dict:
               "decisions": s.get("decisions"), "programs": s.get("programs_total"),
               "restarts": {n: p["restarts"] for n, p in s.get("processes", {}).items()},
               "faults_taken": len(s.get("faults", [])), "events": s.get("events", []),
-              "memory": memory(run["samples"], args.warmup_s)}
+              "memory": memory(run["samples"], args.warmup_s), "samples": run["samples"]}
     if run["record"].exists():
         info = recording_info(run["record"])
         result["recording"] = {"path": str(run["record"]), "messages": info.messages, "complete": info.indexed}
@@ -305,12 +333,12 @@ def report(runs: dict[str, dict]) -> str:
         lost = {k: c["unexplained"] for k, c in r.get("channels", {}).items() if (c["unexplained"] or 0) < 0}
         extra = {k: c["unexplained"] for k, c in r.get("channels", {}).items() if (c["unexplained"] or 0) > 0}
         lines.append(f"   lost outside injected drops: {lost or 'none'}; recorded more than published: {extra or 'none'}")
-        lines.append(f"   {'process':10s} {'RSS start MB':>12s} {'end MB':>8s} {'max MB':>8s} {'growth':>8s} "
-                     f"{'pids':>5s}   (start/end at wall s after all were up)")
+        lines.append(f"   {'process':10s} {'RSS start MB':>12s} {'mid MB':>8s} {'end MB':>8s} {'max MB':>8s} "
+                     f"{'growth':>8s} {'2nd half':>8s} {'pids':>5s}   (start/end at wall s after all were up)")
         for proc, m in r["memory"].items():
-            lines.append(f"   {proc:10s} {m['start_kB'] / 1024:12.1f} {m['end_kB'] / 1024:8.1f} "
-                         f"{m['max_kB'] / 1024:8.1f} {m['growth'] * 100:7.1f}% {m['pids']:5d}   "
-                         f"({m['start_wall_s']} / {m['end_wall_s']})")
+            lines.append(f"   {proc:10s} {m['start_kB'] / 1024:12.1f} {m['mid_kB'] / 1024:8.1f} "
+                         f"{m['end_kB'] / 1024:8.1f} {m['max_kB'] / 1024:8.1f} {m['growth'] * 100:7.1f}% "
+                         f"{m['late_growth'] * 100:7.1f}% {m['pids']:5d}   ({m['start_wall_s']} / {m['end_wall_s']})")
     if len(runs) == 2:
         (a, ra), (b, rb) = runs.items()
         fa, fb = _flat_scores(ra.get("scores", {})), _flat_scores(rb.get("scores", {}))
@@ -345,7 +373,9 @@ def main(argv: list[str] | None = None) -> int:
     text = report(runs)
     (out / "report.txt").write_text(text + "\n")
     (out / "soak.json").write_text(json.dumps(runs, indent=1, default=str))
+    plot_memory(runs, out / "memory.png")
     print(text)
+    print(f"memory over time: {out / 'memory.png'}")
     print(f"load after: {os.getloadavg()[0]:.2f} {os.getloadavg()[1]:.2f} {os.getloadavg()[2]:.2f} (1, 5, 15 min)")
     return 0
 
