@@ -37,7 +37,7 @@ from typing import Any
 from layers.transport import zenoh_bus
 from layers.transport.bus import Bus, publish_diagnostics
 from layers.transport.fault_injector import FaultInjector
-from layers.transport.node import Node
+from layers.transport.node import Driver, Node
 
 log = logging.getLogger(__name__)
 
@@ -81,9 +81,11 @@ def serve(node: Node, bus: Bus, stop: threading.Event, process: str | None = Non
 
     Declares the liveliness token and publishes diagnostics meanwhile; undeclares the token
     before returning (the bus stays open: its owner closes it). For a
-    :class:`~layers.transport.node.Node` that keeps the default ``run`` (start, wait, close),
-    the token is declared once :meth:`~layers.transport.node.Node.start` has returned, so a
-    process that is alive has declared its subscriptions; for any other node, before ``run``.
+    :class:`~layers.transport.node.Node` that keeps the default ``run`` (start, wait, close), and
+    for a :class:`~layers.transport.node.Driver` (whose ``run`` starts it, then ticks), the token
+    is declared once :meth:`~layers.transport.node.Node.start` has returned, so a process that is
+    alive has declared its subscriptions (the simulator its skill goals' before its first tick);
+    for any other node, before ``run``.
     True if the node returned by itself or after ``stop``; False if it was still running after
     the grace period. Raises :class:`NodeFailed` if the node raised.
     """
@@ -102,6 +104,15 @@ def serve(node: Node, bus: Bus, stop: threading.Event, process: str | None = Non
                     stop.wait()
                 finally:
                     node.close()
+            elif isinstance(node, Driver):   # its run starts it first: alive once start has returned
+                start = node.start
+
+                def start_then_ready(b: Bus) -> None:
+                    start(b)
+                    ready.set()
+
+                setattr(node, "start", start_then_ready)
+                node.run(bus, stop)
             else:
                 ready.set()
                 node.run(bus, stop)

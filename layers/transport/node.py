@@ -48,7 +48,8 @@ class Node:
 
 
 class Driver(Node):
-    """A node that advances simulated time, one :meth:`step` at a time."""
+    """A node that advances simulated time, one :meth:`step` at a time. Its :meth:`run` calls
+    :meth:`start` first (a process declares it alive once that has returned)."""
 
     def step(self) -> bool:
         """Do one tick; return False when there is nothing more to do (e.g. the run's duration is up)."""

@@ -15,7 +15,7 @@ from layers.cli import main
 from layers.runtime import processes
 from layers.transport import messages as m
 from layers.transport.bus import MemoryBus
-from layers.transport.node import Node
+from layers.transport.node import Driver, Node
 from layers.runtime.process import NodeFailed, serve
 from layers.transport.zenoh_bus import wait_for
 from tests.conftest import REPO
@@ -134,6 +134,35 @@ def test_serve_declares_a_two_phase_node_alive_after_start():
     assert serve(node, bus, stop, diagnostics_period_s=10.0) is True
     assert node.log == ["start alive=[]", "close"]
     assert seen == [("two", True), ("two", False)]
+
+
+class _SlowDriver(Driver):
+    """A driver whose start takes a while before it subscribes (loading a world)."""
+
+    name = "sim"
+
+    def __init__(self):
+        self.subscribed = threading.Event()
+        self.steps = 0
+
+    def start(self, bus):
+        time.sleep(0.3)
+        bus.subscribe("control/skill/*/goal", m.SkillGoal, lambda g: None)
+        self.subscribed.set()
+
+    def step(self):
+        self.steps += 1
+        time.sleep(0.01)
+        return self.steps < 20
+
+
+def test_serve_declares_a_driver_alive_only_once_it_has_subscribed():
+    bus = MemoryBus(process="sim")
+    node = _SlowDriver()
+    alive_before_subscribed: list[bool] = []
+    bus.watch_alive(lambda name, alive: alive and alive_before_subscribed.append(not node.subscribed.is_set()))
+    assert serve(node, bus, threading.Event(), diagnostics_period_s=10.0) is True
+    assert alive_before_subscribed == [False] and node.steps == 20
 
 
 def test_a_process_past_its_stop_deadline_says_where_its_threads_are_and_exits_1():
