@@ -74,6 +74,14 @@ def _groups(rows: np.ndarray) -> np.ndarray:
     return rank[inverse.ravel()]
 
 
+def merge_columns(X: np.ndarray, index: np.ndarray, n: int) -> np.ndarray:
+    """Columns of a stack X (A, S, J) summed by group: Y[a, s, k] = Σ_{j: index[j] = k} X[a, s, j]."""
+    Y = np.zeros(X.shape[:2] + (n,))
+    # numpy's stubs type ufunc.at's indices as integer arrays only; a tuple with slices is valid numpy
+    np.add.at(Y, (slice(None), slice(None), index), X)  # type: ignore[arg-type]
+    return Y
+
+
 def observation_classes(Z: np.ndarray) -> np.ndarray:
     """Class of each observation: equal when Z[a, ·, o] are proportional for every action a."""
     A, S, O = Z.shape
@@ -90,8 +98,7 @@ def coarsest_bisimulation(T: np.ndarray, Z: np.ndarray, R: np.ndarray) -> np.nda
     blocks = _groups(np.concatenate([R.T, np.transpose(Z, (1, 0, 2)).reshape(S, -1)], axis=1))
     while True:
         n = int(blocks.max()) + 1
-        into = np.zeros((T.shape[0], S, n))
-        np.add.at(into, (slice(None), slice(None), blocks), T)  # into[a, s, C] = T[a, s, C]
+        into = merge_columns(T, blocks, n)  # into[a, s, C] = T[a, s, C]
         refined = _groups(np.concatenate([blocks[:, None].astype(float),
                                           np.transpose(into, (1, 0, 2)).reshape(S, -1)], axis=1))
         if int(refined.max()) + 1 == n:
@@ -112,13 +119,11 @@ def minimise(m: Pomdp) -> Abstraction:
     T, Z, R = dense_stack(m, "T"), dense_stack(m, "Z"), m.R
     classes = observation_classes(Z)
     nC = int(classes.max()) + 1
-    Zc = np.zeros((m.n_actions, m.n_states, nC))
-    np.add.at(Zc, (slice(None), slice(None), classes), Z)
+    Zc = merge_columns(Z, classes, nC)
     blocks = coarsest_bisimulation(T, Zc, R)
     nB = int(blocks.max()) + 1
     rep = np.array([int(np.flatnonzero(blocks == k)[0]) for k in range(nB)])
-    Tb = np.zeros((m.n_actions, m.n_states, nB))
-    np.add.at(Tb, (slice(None), slice(None), blocks), T)
+    Tb = merge_columns(T, blocks, nB)
     initial = np.zeros(nB)
     np.add.at(initial, blocks, m.initial)
     reduced = Pomdp(

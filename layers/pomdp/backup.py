@@ -227,10 +227,11 @@ def backup_one(
     and refs (O,) the rows of Γ the vector is made of. Only the best action's vector is built
     (its value is that Q-value, so the others need not be).
     """
-    if cols is None:
-        cols = _support(J, dyn.nS)
-        J = J[:, :, cols]
-    G = Gamma if isinstance(cols, slice) or cols.size == dyn.nS else Gamma[:, cols]
+    support: np.ndarray | slice | None = cols
+    if support is None:
+        support = _support(J, dyn.nS)
+        J = J[:, :, support]
+    G = Gamma if isinstance(support, slice) or support.size == dyn.nS else Gamma[:, support]
     vals = J.reshape(dyn.nA * dyn.nO, -1) @ G.T  # (A·O, K)
     best = np.argmax(vals, axis=1)
     W = vals[np.arange(best.size), best].reshape(dyn.nA, dyn.nO)

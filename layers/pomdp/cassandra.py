@@ -62,7 +62,7 @@ import numpy as np
 import scipy.sparse as sp
 
 from layers.errors import PartsError
-from layers.pomdp.model import TOLERANCE, ModelError, Pomdp
+from layers.pomdp.model import TOLERANCE, ModelError, Pomdp, Stack
 from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
@@ -181,7 +181,7 @@ class _Entries:
                                 np.array(self.lines, dtype=np.int32)))
             self.keys, self.vals, self.lines = [], [], []
 
-    def add(self, keys: np.ndarray, vals: np.ndarray, line: int) -> None:
+    def add(self, keys: np.ndarray, vals: np.ndarray | float, line: int) -> None:
         self.flush()
         vals = np.broadcast_to(vals, keys.shape).ravel().astype(float)
         keys = keys.ravel()
@@ -192,7 +192,8 @@ class _Entries:
         self.flush()
         if not self.chunks:
             return np.zeros(0, np.int64), np.zeros(0), np.zeros(0, np.int32)
-        return tuple(np.concatenate(c) for c in zip(*self.chunks))  # type: ignore[return-value]
+        keys, vals, lines = zip(*self.chunks)
+        return np.concatenate(keys), np.concatenate(vals), np.concatenate(lines)
 
 
 class _Parser:
@@ -208,7 +209,8 @@ class _Parser:
         self.entries_seen = 0
         self.T = _Entries()
         self.O = _Entries()
-        self.R: list[tuple[int | None, int | None, int | None, int | None, object, int]] = []
+        # (a, s, s', o, reward: one number, one per observation or an (S', O) matrix, line)
+        self.R: list[tuple[int | None, int | None, int | None, int | None, float | np.ndarray, int]] = []
         self.last_line = 0
 
     def err(self, line: int | None, msg: str) -> CassandraError:
@@ -427,7 +429,7 @@ class _Parser:
         if len(idx) == 4:
             if len(vals) != 1:
                 raise self.err(line, f"R: {len(vals)} values, expected one after 'R: a : s : s' : o'")
-            payload: object = float(vals[0])
+            payload: float | np.ndarray = float(vals[0])
         elif len(idx) == 3:
             if len(vals) != O:
                 raise self.err(line, f"R: row: {len(vals)} entries, expected {O} (observations)")
@@ -452,7 +454,7 @@ class _Parser:
             else:
                 self.preamble(kind, toks, line)
 
-    def stack(self, kind: str, sparse: bool) -> tuple[object, np.ndarray, np.ndarray]:
+    def stack(self, kind: str, sparse: bool) -> tuple[Stack, np.ndarray, np.ndarray]:
         """Final T or O (dense or per-action CSR), plus its sorted keys and values."""
         A, S = len(self.names["action"]), len(self.names["state"])
         n_col = S if kind == "T" else len(self.names["observation"])
@@ -505,7 +507,7 @@ class _Parser:
         j = tk % S
         w = tv
         need_o = any(r[3] is not None or not isinstance(r[4], float) for r in self.R)
-        o = None
+        o: np.ndarray | None = None  # the observation of each (s, a, s') entry, when an R entry needs it
         if need_o:
             zd = np.zeros(A * S * O)
             zd[ok] = ov
@@ -527,14 +529,18 @@ class _Parser:
                 sel = np.arange(lo, hi)
                 if sj is not None:
                     sel = sel[j[sel] == sj]
+                if so is None and isinstance(payload, float):
+                    r[sel] = payload
+                    continue
+                assert o is not None, "no observation axis"  # invariant: need_o holds for this entry
                 if so is not None:
-                    sel = sel[o[sel] == so]  # type: ignore[index]
+                    sel = sel[o[sel] == so]
                 if isinstance(payload, float):
                     r[sel] = payload
-                elif payload.ndim == 1:  # type: ignore[union-attr]
-                    r[sel] = payload[o[sel]]  # type: ignore[index]
+                elif payload.ndim == 1:
+                    r[sel] = payload[o[sel]]
                 else:
-                    r[sel] = payload[j[sel], o[sel]]  # type: ignore[index]
+                    r[sel] = payload[j[sel], o[sel]]
         total = np.bincount(row, weights=w * r, minlength=A * S)
         starts = ptr[:-1]
         present = ptr[1:] > starts

@@ -66,7 +66,7 @@ import scipy.sparse as sp
 from scipy.optimize import linprog
 
 from layers.pomdp.bounds import blind_policy, fast_informed_bound
-from layers.pomdp.model import Pomdp
+from layers.pomdp.model import Pomdp, dense_stack
 from layers.pomdp.policy import AlphaPolicy
 
 log = logging.getLogger(__name__)
@@ -283,7 +283,8 @@ def sup_norm(F: np.ndarray, G: np.ndarray, *, scale: float = 1.0, deadline: floa
 # -- the backup ------------------------------------------------------------------------------
 def projections(m: Pomdp, V: np.ndarray) -> np.ndarray:
     """Γ[a, o, k] = R[a]/|O| + γ T[a] (Z[a][:, o] ⊙ V[k]), shape (A, O, K, S), for a dense model."""
-    M = m.discount * m.T[:, None, :, :] * np.transpose(m.Z, (0, 2, 1))[:, :, None, :]  # (A, O, S, S')
+    T, Z = dense_stack(m, "T"), dense_stack(m, "Z")
+    M = m.discount * T[:, None, :, :] * np.transpose(Z, (0, 2, 1))[:, :, None, :]  # (A, O, S, S')
     return np.einsum("aosp,kp->aoks", M, V) + m.R[:, None, None, :] / m.n_observations
 
 
@@ -392,6 +393,7 @@ def solve(
             lo = low + gamma**t * _discounted_sum(gamma, n) * best_floor
             hi = low + gamma**t * _discounted_sum(gamma, n) * float(md.R.max()) + loss * _discounted_sum(gamma, t)
             return lo, hi, hi - lo
+        assert U is not None and D is not None, "no upper bound"  # invariant: both are set without a horizon
         err = gamma**t * D + loss / (1.0 - gamma)
         if t >= 1:
             err = min(err, loss + gamma * (r + loss) / (1.0 - gamma))

@@ -91,7 +91,8 @@ class HierarchicalPolicy:
     local: Mapping[str, LocalPolicy]
     actions: tuple[str, ...]
     meta: dict = field(default_factory=dict)
-    _index: dict = field(default_factory=dict, repr=False)
+    # per task, each child as a task name or the index of a primitive action
+    _index: dict[str, list[str | int]] = field(default_factory=dict, repr=False)
 
     def __post_init__(self) -> None:
         if self.root not in self.local:
@@ -103,7 +104,7 @@ class HierarchicalPolicy:
             if int(lp.policy.actions.max()) >= len(lp.children):
                 raise ModelError(f"hierarchical policy: task '{lp.task}' has an action index "
                                  f"{int(lp.policy.actions.max())} for {len(lp.children)} children")
-            kinds = []
+            kinds: list[str | int] = []
             for c in lp.children:
                 if c in self.local:
                     kinds.append(c)

@@ -166,7 +166,7 @@ def policy_matrix(m: Pomdp, policy: np.ndarray) -> tuple[np.ndarray | sp.csr_arr
     """T_π[s, s'] = T[π(s), s, s'] and R_π[s] = R[π(s), s] of a deterministic policy π (S,)."""
     states = np.arange(m.n_states)
     R_pi = m.R[policy, states]
-    if not m.sparse:
+    if isinstance(m.T, np.ndarray):  # dense: not m.sparse
         return m.T[policy, states], R_pi
     T_pi = sum(sp.diags_array((policy == a).astype(float)) @ m.trans(a) for a in range(m.n_actions))
     return sp.csr_array(T_pi), R_pi

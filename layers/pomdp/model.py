@@ -14,8 +14,9 @@ Code that must work on both takes a per-action matrix with :meth:`Pomdp.trans` a
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
-from typing import Sequence
+from typing import Iterable, Sequence, TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
@@ -25,8 +26,9 @@ from layers.suggest import suggest
 
 TOLERANCE = 1e-6
 
-Matrix = np.ndarray | sp.csr_array
-Stack = np.ndarray | tuple[sp.csr_array, ...]
+# scipy has no type information here (pyproject), so the sparse half of each alias is Any
+Matrix: TypeAlias = np.ndarray | sp.csr_array
+Stack: TypeAlias = np.ndarray | tuple[sp.csr_array, ...]
 
 
 class ModelError(ValueError):
@@ -68,7 +70,7 @@ def _check_stack(
         stack = np.asarray(stack, dtype=float)
         if stack.shape != shape:
             raise ModelError(f"{label}: shape {stack.shape}, expected {shape}")
-        mats: Sequence[Matrix] = stack
+        mats: Iterable[Matrix] = stack
     else:
         stack = tuple(sp.csr_array(m, dtype=float) for m in stack)
         if len(stack) != shape[0]:
@@ -196,12 +198,9 @@ class Pomdp:
         )
 
     def replace(self, **changes: object) -> Pomdp:
-        fields = dict(
-            states=self.states, actions=self.actions, observations=self.observations, T=self.T,
-            Z=self.Z, R=self.R, discount=self.discount, initial=self.initial, name=self.name,
-        )
-        fields.update(changes)
-        return Pomdp(**fields)  # type: ignore[arg-type]
+        """A copy with some fields changed, validated again as a new model."""
+        # mypy cannot tie **changes to the fields without a second list of them; __post_init__ checks each
+        return dataclasses.replace(self, **changes)  # type: ignore[arg-type]
 
     # names --------------------------------------------------------------------------------
     def index(self, kind: str, name: str) -> int:

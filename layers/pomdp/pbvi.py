@@ -42,7 +42,8 @@ log = logging.getLogger(__name__)
 
 def sample_successors(m: Pomdp, sampler: Sampler, B: np.ndarray, a: int, rng: np.random.Generator) -> np.ndarray:
     """One simulated successor τ(b, a, o) per row of B (N, S): s ~ b, s' ~ T[a, s], o ~ Z[a, s']."""
-    s = RowSampler(B).sample(np.arange(B.shape[0]), rng.random(B.shape[0]))
+    n = len(B)
+    s = RowSampler(B).sample(np.arange(n), rng.random(n))
     s2 = sampler.trans[a].sample(s, rng.random(s.size))
     o = sampler.obs[a].sample(s2, rng.random(s.size))
     return update_batch(m, B, a, o)

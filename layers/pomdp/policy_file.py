@@ -274,7 +274,7 @@ def save_hierarchical(policy: HierarchicalPolicy, path: str | PathLike, *, model
         arrays[f"vectors_{i}"] = lp.policy.vectors
         arrays[f"actions_{i}"] = lp.policy.actions
     with open(path, "wb") as f:
-        np.savez(f, **arrays)
+        np.savez(f, allow_pickle=False, **arrays)  # named, so that mypy knows no key of arrays is it
     log.debug("saved a hierarchical policy of %d tasks (%d vectors) to %s", len(tasks), len(policy), path)
 
 

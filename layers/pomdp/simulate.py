@@ -28,7 +28,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import dataclass
-from typing import Callable, Iterator
+from typing import Callable, Iterator, TypeAlias
 
 import numpy as np
 import scipy.sparse as sp
@@ -39,7 +39,7 @@ from layers.pomdp.policy import Policy
 
 log = logging.getLogger(__name__)
 
-Beliefs = np.ndarray | sp.csr_array
+Beliefs: TypeAlias = np.ndarray | sp.csr_array
 SPARSE_BELIEF_DENSITY = 0.1  # keep csr beliefs when b_0's support is at most this share of S
 
 
@@ -80,6 +80,7 @@ class RowSampler:
     """Draws a column index from chosen rows of a row-stochastic matrix (dense or csr)."""
 
     def __init__(self, P: np.ndarray | sp.csr_array) -> None:
+        self._dense: np.ndarray | None  # row cumsums when P is dense; None for csr
         if isinstance(P, np.ndarray):
             self._dense = np.cumsum(np.asarray(P, dtype=float), axis=1)
             self._total = self._dense[:, -1].copy()

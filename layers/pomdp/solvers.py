@@ -14,7 +14,7 @@ gives its time); ``Limits(compact=False)`` keeps every vector.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Callable
+from typing import Callable, TypedDict
 
 import numpy as np
 
@@ -28,6 +28,15 @@ Progress = Callable[..., None]
 upper, vectors and beliefs."""
 
 
+class IterationLimits(TypedDict, total=False):
+    """The keyword arguments that :meth:`Limits.kwargs` gives the value-iteration solvers."""
+
+    precision: float
+    time_limit_s: float | None
+    max_iter: int | None
+    progress: Progress | None
+
+
 @dataclass(frozen=True)
 class Limits:
     """When to stop: a time limit, a precision, and a horizon (required when the discount is 1)."""
@@ -39,9 +48,9 @@ class Limits:
     seed: int = 0
     compact: bool = True
 
-    def kwargs(self, with_progress: bool = True) -> dict:
+    def kwargs(self, with_progress: bool = True) -> IterationLimits:
         """Keyword arguments of the value-iteration solvers (mdp, qmdp, fib, blind)."""
-        out = {"precision": self.precision, "time_limit_s": self.time_limit_s, "max_iter": self.horizon}
+        out = IterationLimits(precision=self.precision, time_limit_s=self.time_limit_s, max_iter=self.horizon)
         if with_progress:
             out["progress"] = self.progress
         return out
