@@ -134,8 +134,8 @@ def score_beliefs(trace: Trace, ff: FeatureFilters) -> BeliefScore:
     if not truth:
         return out
     i = ff.index(DIALOGUE)
-    cats = ff.categories[i]
-    sets = [frozenset(c for c in cats if _holds(ff, k, c)) for k in range(len(ff.fusion.states))]
+    dialogue = ff.categories[i]
+    sets = [frozenset(c for c in dialogue if _holds(ff, k, c)) for k in range(len(ff.fusion.states))]
     index = {s: k for k, s in enumerate(ff.fusion.states)}
     losses, tops, consistent, other, absent = [], [], [], [], []
     for b in trace.beliefs:
@@ -167,7 +167,7 @@ def score_beliefs(trace: Trace, ff: FeatureFilters) -> BeliefScore:
     out.consistent = float(np.mean(consistent)) if consistent else float("nan")
     out.other_table = float(np.mean(other)) if other else None
     out.absent_detected = float(np.mean(absent)) if absent else None
-    feats = {f: ([], []) for f in ff.features}
+    feats: dict[str, tuple[list[float], list[bool]]] = {f: ([], []) for f in ff.features}
     confusion: dict[str, dict[str, int]] = {}
     for m in trace.features:
         cats = truth.get(m.stamp_ns)
@@ -176,11 +176,11 @@ def score_beliefs(trace: Trace, ff: FeatureFilters) -> BeliefScore:
         for f in ff.features:
             dist = m.features.get(f, {})
             feats[f][0].append(-np.log(max(dist.get(cats[f], 0.0), FLOOR)))
-            feats[f][1].append(bool(dist) and max(dist, key=dist.get) == cats[f])
+            feats[f][1].append(bool(dist) and max(dist, key=dist.__getitem__) == cats[f])
         d = m.features.get(DIALOGUE, {})
         if d:
             row = confusion.setdefault(cats[DIALOGUE], {c: 0 for c in ff.categories[ff.index(DIALOGUE)]})
-            row[max(d, key=d.get)] += 1
+            row[max(d, key=d.__getitem__)] += 1
     out.features = {f: {"log_loss": float(np.mean(v[0])), "top1": float(np.mean(v[1]))} for f, v in feats.items() if v[0]}
     out.confusion = confusion
     return out

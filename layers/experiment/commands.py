@@ -19,6 +19,11 @@ import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING, Iterable
+
+if TYPE_CHECKING:  # imported where they are used, so that the commands start fast
+    from layers.experiment.memory import RunSpec
+    from layers.experiment.trace import Trace
 
 log = logging.getLogger(__name__)
 
@@ -60,7 +65,7 @@ def report_entry(summary: dict) -> dict:
     return out
 
 
-def recorded_trace(path: Path | str, keys=None):
+def recorded_trace(path: Path | str, keys: Iterable[str] | None = None) -> Trace:
     """The :class:`~layers.experiment.trace.Trace` of a recording (``keys``: default the belief
     scoring's, :data:`~layers.experiment.trace.BELIEF_KEYS`), with the run's metadata; raises
     :class:`~layers.transport.recording.RecordingError` naming the file."""
@@ -186,7 +191,7 @@ def add_experiment_arguments(p: argparse.ArgumentParser) -> None:
 @dataclass(frozen=True)
 class _Job:
     index: int
-    spec: object            # layers.experiment.memory.RunSpec
+    spec: RunSpec
     bus: str
     record: Path | None = None
 
@@ -222,7 +227,7 @@ def _run_job(job: _Job, updates=None) -> dict:
             "summary": {**s.summary(), "belief": belief}, "wall_s": time.perf_counter() - t0, "rejected": rejected}
 
 
-def _run_distributed(spec, keep: Path | None = None) -> tuple[object, dict]:
+def _run_distributed(spec: RunSpec, keep: Path | None = None) -> tuple[Trace, dict]:
     """``layers launch`` of ``spec`` recorded to a temporary file (or ``keep``), read back as a trace."""
     from layers.runtime import launch
 

@@ -103,7 +103,8 @@ def score_rollout(ro: simulate.Rollout, goal: int | None, failure: int | None) -
     N, H = ro.actions.shape
     if goal is None:
         return float(ro.rewards.mean()), None, N * H
-    ended = np.isin(ro.states[:, 1:], [goal, failure])  # ended[i, t]: step t entered goal or failure
+    ends = [goal] if failure is None else [goal, failure]
+    ended = np.isin(ro.states[:, 1:], ends)  # ended[i, t]: step t entered goal or failure
     has = ended.any(axis=1)
     last = np.where(has, np.argmax(ended, axis=1), H - 1)  # the last step counted
     counted = np.arange(H)[None, :] <= last[:, None]
@@ -157,7 +158,7 @@ def compare(m: Pomdp, domain: Domain, hierarchies: Sequence[Hierarchy], *, solve
         s = evaluate(m, policy, cpu, goal=domain.goal, failure=domain.failure, runs=runs, horizon=domain.horizon,
                      seed=seed)
         scores[name] = {**asdict(s), **report}
-    out = {"MDP": scores["MDP"], "H-POMDP": scores["H-POMDP 1"], "POMDP": scores["POMDP"]}
+    out: dict[str, dict | list[dict]] = {"MDP": scores["MDP"], "H-POMDP": scores["H-POMDP 1"], "POMDP": scores["POMDP"]}
     if len(hierarchies) > 1:
         out["decompositions"] = [{"hierarchy": i, **scores[f"H-POMDP {i}"]} for i in range(1, len(hierarchies) + 1)]
     return out

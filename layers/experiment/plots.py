@@ -85,17 +85,18 @@ def timeline(trace: Trace, score: Score | None = None, features: Sequence[str] |
     with ``belief``, also the probability the fused belief gives the true state, tick by tick."""
     feats = list(features or (trace.features[0].features if trace.features else []))
     n = len(feats)
-    extra = 1 if belief is not None and belief.t_s else 0
+    shown = belief if belief is not None and belief.t_s else None  # a panel only when a tick was scored
+    extra = 1 if shown is not None else 0
     fig, axes = plt.subplots(n + 1 + extra, 1, figsize=(14, 2.0 * (n + 1 + extra)), sharex=True,
                              gridspec_kw={"height_ratios": [1.2] + [1] * (n + extra)})
     axes = np.atleast_1d(axes)
     top = axes[0]
-    if extra:
+    if shown is not None:
         ax = axes[1]
-        ax.plot(belief.t_s, belief.p_true, color="black", lw=0.8)
+        ax.plot(shown.t_s, shown.p_true, color="black", lw=0.8)
         ax.set_ylim(0, 1.02)
         ax.set_ylabel("P(true\nstate)", rotation=0, ha="right")
-        ax.set_title(f"consistent {belief.consistent:.0%} of ticks, log loss {belief.log_loss:.2f} nats",
+        ax.set_title(f"consistent {shown.consistent:.0%} of ticks, log loss {shown.log_loss:.2f} nats",
                      fontsize=7, loc="left")
         axes = np.concatenate([axes[:1], axes[2:]])
     # the true intent as coloured bands, the actions as spans below it, the evidence as ticks

@@ -20,6 +20,9 @@ def test_scoring_by_hand():
                  rewards=np.array([[-1.0, 10.0, 99.0], [-5.0, 99.0, 99.0], [-1.0, -1.0, -1.0]]))
     rpa, rate, steps = score_rollout(ro, 3, 4)
     assert steps == 6 and rate == pytest.approx(1 / 3) and rpa == pytest.approx((9 - 5 - 3) / 6)
+    # a goal without a failure state: run 1 no longer ends at state 4 (3 actions, -5 + 99 + 99)
+    rpa, rate, steps = score_rollout(ro, 3, None)
+    assert steps == 8 and rate == pytest.approx(1 / 3) and rpa == pytest.approx((9 + 193 - 3) / 8)
     rpa, rate, steps = score_rollout(ro, None, None)
     assert rate is None and steps == 9 and rpa == pytest.approx(ro.rewards.mean())
 
