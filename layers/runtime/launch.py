@@ -30,7 +30,7 @@ import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
+from typing import TYPE_CHECKING, Callable
 
 from layers.controllers import DEFAULT, controller
 from layers.runtime import processes
@@ -38,6 +38,10 @@ from layers.runtime.children import STOP_TIMEOUT_S, Child, next_recording, stop_
 from layers.transport.messages import Clock, Decision, Diagnostics, Executed
 from layers.transport.access import link_protocol
 from layers.transport.zenoh_bus import ZenohBus, free_port, wait_port
+
+if TYPE_CHECKING:  # the fault runner is imported only when a launch has a plan
+    from layers.faults.plan import Plan
+    from layers.faults.runner import FaultRunner
 
 log = logging.getLogger(__name__)
 
@@ -70,7 +74,7 @@ class LaunchOptions:
     timeout_s: float | None = None
     verbose: bool = False
     progress: Callable[[str], None] | None = None
-    plan: object | None = None
+    plan: Plan | None = None
     """A :class:`layers.faults.plan.Plan` to carry out (``--faults PLAN``), or None."""
     zenoh_config: Path | None = None
     """``--zenoh-config``, given to the router, every process and launch's own session; the
@@ -148,7 +152,7 @@ class Launch:
         self.reason = ""
         self.events: list[str] = []
         self.wall_s = 0.0
-        self.faults = None  # a layers.faults.runner.FaultRunner with a plan
+        self.faults: FaultRunner | None = None  # with a plan
 
     def _select_nodes(self) -> tuple[str, ...]:
         if self.options.nodes:
