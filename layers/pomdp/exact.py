@@ -151,8 +151,8 @@ def advantages(P: np.ndarray, W: np.ndarray) -> tuple[np.ndarray, np.ndarray, np
     fallback = np.min(np.max(D, axis=2), axis=1)
     if res.status != 0 or res.x is None:
         if n > 1:  # solve them one by one, so that one hard LP does not spoil the others
-            out = [advantages(P[i:i + 1], W) for i in range(n)]
-            return tuple(np.concatenate([o[j] for o in out]) for j in range(3))  # type: ignore[return-value]
+            deltas, witnesses, solved = zip(*(advantages(P[i:i + 1], W) for i in range(n)))
+            return np.concatenate(deltas), np.concatenate(witnesses), np.concatenate(solved)
         return fallback, np.full((n, S), 1.0 / S), np.zeros(n, dtype=bool)
     x = res.x.reshape(n, N)
     B = np.clip(x[:, :S], 0.0, None)

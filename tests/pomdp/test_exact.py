@@ -96,6 +96,25 @@ def test_sup_norm_by_hand():
     assert exact.sup_norm(F, F) == 0.0
 
 
+def test_a_batch_highs_fails_is_solved_one_row_at_a_time(monkeypatch):
+    # against W = {0}, max_b b · phi is phi's largest entry, at its vertex: 2 at 'left', 3 at 'right'
+    real = exact.linprog
+    batches = []
+
+    def fails_on_batches(c, **kw):
+        batches.append(kw["A_eq"].shape[0])
+        if kw["A_eq"].shape[0] > 1:
+            return type("Failed", (), {"status": 4, "x": None})()
+        return real(c, **kw)
+
+    monkeypatch.setattr(exact, "linprog", fails_on_batches)
+    delta, witnesses, solved = exact.advantages(np.array([[2.0, 0.0], [0.0, 3.0]]), np.zeros((1, 2)))
+    assert batches == [2, 1, 1]
+    np.testing.assert_allclose(delta, [2.0, 3.0], atol=1e-9)
+    np.testing.assert_allclose(witnesses, np.eye(2), atol=1e-9)
+    assert solved.tolist() == [True, True]
+
+
 @settings(max_examples=12, deadline=None)
 @given(seed=st.integers(0, 10_000), nS=st.integers(2, 3), depth=st.integers(1, 3), gamma=st.floats(0.5, 1.0))
 def test_exact_equals_expectimax(seed, nS, depth, gamma):
