@@ -507,7 +507,7 @@ class _Parser:
         j = tk % S
         w = tv
         need_o = any(r[3] is not None or not isinstance(r[4], float) for r in self.R)
-        o: np.ndarray | None = None  # the observation of each (s, a, s') entry, when an R entry needs it
+        o: np.ndarray | None = None  # the observation of each (a, s, s') entry, when an R entry needs it
         if need_o:
             zd = np.zeros(A * S * O)
             zd[ok] = ov
