@@ -301,10 +301,7 @@ class SimNode(Driver):
 
     def _on_fault_effect(self, m: FaultEvent) -> None:
         with self._cond:
-            try:
-                self._unwaited.on_effect(m)
-            except ValueError as e:
-                self.bus.diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
+            self._unwaited.take(m, self.bus.diagnostics)
             self._cond.notify_all()
 
     def _waited(self, process: str) -> bool:

@@ -177,12 +177,7 @@ class FilterNode(Node):
 
     def _on_fault_effect(self, m: FaultEvent) -> None:
         """A fault's effect report: the streams it loses or holds back are not waited for while it lasts."""
-        try:
-            changed = self._unwaited.on_effect(m)
-        except ValueError as e:
-            started(self.bus, self.name).diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
-            return
-        if changed:
+        if self._unwaited.take(m, started(self.bus, self.name).diagnostics):
             self._run(self.schedule.unwait(k for k in self.schedule.periodic if k in self._unwaited))
 
     def _on_clock(self, m: Clock) -> None:

@@ -122,11 +122,7 @@ class SequencerNode(Node):
                 self._run_pending()
 
     def _on_fault_effect(self, msg: FaultEvent) -> None:
-        try:
-            changed = self._unwaited.on_effect(msg)
-        except ValueError as e:
-            started(self._bus, self.name).diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
-            return
+        changed = self._unwaited.take(msg, started(self._bus, self.name).diagnostics)
         if changed and self._pending is not None and not self._waits_for_filter():
             log.info("tick %d ns made without the filter's output of it: a fault holds it back", self._pending)
             self._run_pending()

@@ -87,6 +87,15 @@ class Unwaited:
             return changed
         return self.faults.pop(fault_id, None) is not None
 
+    def take(self, event: FaultEvent, diagnostics) -> bool:
+        """:meth:`on_effect` for a process: a report without its id is counted as rejected in its
+        ``diagnostics`` (and changes nothing)."""
+        try:
+            return self.on_effect(event)
+        except ValueError as e:
+            diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
+            return False
+
     def __contains__(self, key: str) -> bool:
         return any(key in hit for hit in self.faults.values())
 

@@ -166,6 +166,9 @@ def test_what_a_fault_effect_says_is_not_to_be_waited_for():
     assert u.on_effect(ended) and "control/speech" not in u and u.faults == {}
     with pytest.raises(ValueError, match="no string 'id'"):
         u.on_effect(FaultEvent(stamp_ns=0, kind="drop", target="filter/belief"))
+    bus = MemoryBus(process="filter")         # in a process: counted, nothing changes
+    assert not u.take(FaultEvent(stamp_ns=0, kind="drop", target="filter/belief"), bus.diagnostics)
+    assert bus.diagnostics.rejected == {"faults/effect/*: fault effect without its id": 1} and u.faults == {}
 
 
 def test_the_start_of_an_effect_names_the_key_it_touched():
