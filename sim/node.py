@@ -65,7 +65,8 @@ from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus, Handle
 from layers.transport.fault_injector import EFFECT, Unwaited
 from layers.transport.messages import (Belief, Clock, FaultEvent, Features, ForceTorque, Localization, SequencerStatus,
-                                       SkillGoal, SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose, TruthUtterance)
+                                       SkillGoal, SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose,
+                                       TruthUtterance)
 from layers.transport.node import Driver
 from sim.layout import Layout
 from sim.people import HumanBehaviour

@@ -9,8 +9,8 @@
   decision step of the classic POMDP),
 - ``faults/effect/*``: a link fault that loses or holds back a measurement stream's reports
   (:data:`~layers.transport.fault_injector.HOLDING`) has touched one; while it lasts, ticks do
-  not wait for that stream (:meth:`~layers.filter.schedule.Schedule.unwait`), so that in lockstep a dropped or delayed
-  report does not stall the run until the simulator's watchdog;
+  not wait for that stream (:meth:`~layers.filter.schedule.Schedule.unwait`), so that in
+  lockstep a dropped or delayed report does not stall the run until the simulator's watchdog;
 - ``clock``: on every tick it advances the filters to the clock's time and publishes
   ``filter/features`` then ``filter/belief``, both stamped with the clock's ``stamp_ns`` (the
   simulator at ``--rate max`` waits for that belief before its next tick).
@@ -55,7 +55,6 @@ from layers.transport.messages import (
 from layers.transport.node import Node, started
 
 log = logging.getLogger(__name__)
-
 
 
 class FilterNode(Node):
