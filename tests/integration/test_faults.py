@@ -5,8 +5,8 @@ Two launches serve the module:
 
 - ``links``, at ``--rate max``, in lockstep (the simulator waits each tick for the filter and the
   sequencer, :func:`layers.clock.lockstep`): corrupted speech and localisation, duplicated
-  activity, delayed force-torque, then speech and localisation silent for 25 s, then the filter's
-  output lost, the sequencer's status delayed and the clock reordered, 3 s each. No process
+  activity, delayed force-torque, then speech and localisation silent for 25 s, then (from 50 s)
+  the filter's output lost, the sequencer's status delayed and the clock reordered, 3 s each. No process
   waits for a stream under a fault that loses or holds back its payloads (the fault's effect
   report says so), so the run never stalls for the simulator's watchdog;
 - ``processes``, at ``--rate 1``: the simulator runs free, as the world does, whatever happens to
@@ -77,14 +77,14 @@ for = 25
 
 [[faults]]
 id = "belief_lost"
-at = 47
+at = 50
 kind = "blackout"
 target = "filter/**"
 for = 3
 
 [[faults]]
 id = "status_late"
-at = 51
+at = 53
 kind = "delay"
 target = "sequencer/status"
 for = 3
@@ -92,7 +92,7 @@ delay = "150ms"
 
 [[faults]]
 id = "clock_reordered"
-at = 55
+at = 56
 kind = "reorder"
 target = "clock"
 for = 3
@@ -236,7 +236,7 @@ def test_in_lockstep_lost_and_delayed_reports_never_stall_the_run(links):
     beliefs = [m["stamp_ns"] for m in on(rows, "filter/belief")]
     gaps = [(a, b) for a, b in zip(beliefs, beliefs[1:]) if b - a != 50_000_000]
     # beliefs are missing only where they were lost, and where a reordered clock came late (refused)
-    assert all(46.9 * S <= a and b <= 50.1 * S or 54.9 * S <= a and b <= 58.1 * S for a, b in gaps), gaps
+    assert all(49.9 * S <= a and b <= 53.1 * S or 55.9 * S <= a and b <= 59.1 * S for a, b in gaps), gaps
     assert last_diagnostics(rows, "filter")["rejected"].get("clock: clock went backwards", 0) >= 1
 
 
@@ -257,7 +257,9 @@ def test_a_silent_sensor_is_predicted_its_uncertainty_grows_and_nothing_is_done_
     _, _, rows = links
     silent = [m for m in on(rows, "filter/features") if 21.5 * S <= m["stamp_ns"] < 45 * S]
     assert silent and all({"location", "dialogue"} <= set(m["stale"]) for m in silent)
-    after = [m for m in on(rows, "filter/features") if m["stamp_ns"] >= 46 * S]
+    # (from 50 s other faults follow: while the filter's output is lost the simulator does not wait for
+    # it, and a filter that falls behind may report a stream stale)
+    after = [m for m in on(rows, "filter/features") if 46 * S <= m["stamp_ns"] < 50 * S]
     assert after and not any({"location", "dialogue"} & set(m["stale"]) for m in after)
     # the localisation filter predicts: its pose variance grows, so the region probabilities spread
     h = [entropy(m["features"]["location"]) for m in silent]

@@ -5,10 +5,10 @@ from __future__ import annotations
 import ast
 from pathlib import Path
 
+from tests.test_layering import GROUND_FLOOR as BASE  # the package's ground floor: every layer may use it
+
 REPO = Path(__file__).resolve().parents[2]
 TRANSPORT_ONLY = {"zenoh", "mcap"}
-BASE = ("layers.suggest", "layers.clock")
-"""Modules of the package's ground floor, which import nothing of ours: every layer may use them."""
 
 
 def imported_modules(path: Path) -> set[str]:
