@@ -218,17 +218,17 @@ def plot(result: dict, path: str) -> None:
     import matplotlib.pyplot as plt
 
     decs = sorted(result["decompositions"], key=lambda d: -d["reward_per_action"])
-    fig, ax = plt.subplots(figsize=(7, 4))
-    ax.bar(range(len(decs)), [d["reward_per_action"] for d in decs], color="tab:blue", label="H-POMDP")
-    ax.set_xticks(range(len(decs)), [f"{d['hierarchy']}\n{d['description'].replace(' | ', chr(10))}" for d in decs],
-                  fontsize=6)
-    ax.axhline(result["POMDP"]["reward_per_action"], color="tab:green", label="POMDP")
-    ax.axhline(result["MDP"]["reward_per_action"], color="tab:red", linestyle="--", label="MDP")
+    fig, ax = plt.subplots(figsize=(9, 4))
+    y = list(range(len(decs)))[::-1]                       # best on top
+    ax.barh(y, [d["reward_per_action"] for d in decs], color="tab:blue", label="H-POMDP")
+    ax.set_yticks(y, [f"{d['hierarchy']}: {d['description']}" for d in decs], fontsize=7)
+    ax.axvline(result["POMDP"]["reward_per_action"], color="tab:green", label="POMDP")
+    ax.axvline(result["MDP"]["reward_per_action"], color="tab:red", linestyle="--", label="MDP")
     lo = min(min(d["reward_per_action"] for d in decs), result["MDP"]["reward_per_action"])
     hi = max(max(d["reward_per_action"] for d in decs), result["POMDP"]["reward_per_action"])
-    ax.set_ylim(lo - 0.1 * (hi - lo + 1e-9), hi + 0.1 * (hi - lo + 1e-9))
-    ax.set_ylabel("average reward per action")
-    ax.set_title("Manufacturing: the seven decompositions (seed 000, figure 3)")
+    ax.set_xlim(lo - 0.1 * (hi - lo + 1e-9), hi + 0.1 * (hi - lo + 1e-9))
+    ax.set_xlabel("average reward per action")
+    ax.set_title("Manufacturing: the seven decompositions (seed 000, figure 3)", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=120)
