@@ -396,6 +396,21 @@ class SessionBase:
     """A :class:`~layers.transport.fault_injector.FaultInjector` once one is attached: every
     publication then goes through it (fault injection); None: straight to the wire."""
 
+    diagnostics: DiagnosticCounters
+
+    def publish(self, key: str, msg: Message) -> None:
+        """Check ``msg`` against ``key``'s stream, encode, count and send it."""
+        check_publish(key, msg)
+        data = codec.encode(msg)
+        self.diagnostics.count_published(key)
+        self._send(key, data, msg.stamp_ns)
+
+    def publish_raw(self, key: str, data: bytes) -> None:
+        """Publish bytes as they are (replay, tools), with the key's QoS (latched like its stream)."""
+        check_publish(key, None)
+        self.diagnostics.count_published(key)
+        self._send(key, bytes(data), None)
+
     def _send(self, key: str, data: bytes, stamp_ns: int | None) -> None:
         """Put ``data`` (already counted as published) on the wire, through the faults if any."""
         if self.faults is None:
@@ -436,18 +451,6 @@ class MemoryBus(SessionBase):
         """Another session on the same broker and namespace, for process ``process``."""
         return MemoryBus(self.namespace, process, self.broker, self.strict)
 
-
-    def publish(self, key: str, msg: Message) -> None:
-        check_publish(key, msg)
-        data = codec.encode(msg)
-        self.diagnostics.count_published(key)
-        self._send(key, data, msg.stamp_ns)
-
-    def publish_raw(self, key: str, data: bytes) -> None:
-        """Publish bytes as they are (replay, tools); latched like the key's stream."""
-        check_publish(key, None)
-        self.diagnostics.count_published(key)
-        self._send(key, bytes(data), None)
 
     def _wire(self, key: str, data: bytes) -> None:
         self.broker.put(self._full(key), data, check_publish(key, None).qos.latched)

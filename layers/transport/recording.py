@@ -212,12 +212,7 @@ def read_recording(path: str | Path) -> tuple[str, list[tuple[int, str, bytes]]]
         log.warning("%s: no valid summary (%s); recovering what was written", path, str(e) or type(e).__name__)
         meta, rows = _read_linear(path)
         namespace = (meta or {}).get("namespace")
-    if namespace is None:
-        raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
-    try:
-        registry.check_namespace(namespace)
-    except ValueError as e:
-        raise RecordingError(path, f"metadata '{METADATA_NAME}': namespace: {e}") from None
+    namespace = _checked_namespace(path, namespace)
     rows.sort(key=lambda r: (r[0], r[1]))
     return namespace, [(t, _relative(path, namespace, topic), data) for t, _, topic, data in rows]
 
@@ -252,6 +247,17 @@ def read_recordings(paths) -> tuple[str, list[tuple[int, str, bytes]]]:
         rows += more
     rows.sort(key=lambda r: (r[0], r[1]))
     return namespace, rows
+
+
+def _checked_namespace(path: Path, namespace: str | None) -> str:
+    """The namespace of ``path``'s ``layers`` metadata record, which must be there and valid."""
+    if namespace is None:
+        raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
+    try:
+        registry.check_namespace(namespace)
+    except ValueError as e:
+        raise RecordingError(path, f"metadata '{METADATA_NAME}': namespace: {e}") from None
+    return namespace
 
 
 def _relative(path: Path, namespace: str, topic: str) -> str:
@@ -391,12 +397,7 @@ def recording_info(path: str | Path) -> RecordingInfo:
         times = [t for t, _, _ in rows] or [0]
         return RecordingInfo(path, namespace, min(times), max(times), len(rows), channels, indexed=False,
                              run=run_metadata(path))
-    if namespace is None:
-        raise RecordingError(path, f"no '{METADATA_NAME}' metadata record: not written by layers' Recorder")
-    try:
-        registry.check_namespace(namespace)
-    except ValueError as e:
-        raise RecordingError(path, f"metadata '{METADATA_NAME}': namespace: {e}") from None
+    namespace = _checked_namespace(path, namespace)
     for channel in summary.channels.values():
         _check_channel(path, channel)
         _relative(path, namespace, channel.topic)

@@ -287,18 +287,6 @@ class ZenohBus(SessionBase):
         if data is not None and not self._closed:
             query.reply(full, data, encoding=zenoh.Encoding.APPLICATION_JSON, attachment=_attachment())
 
-    def publish(self, key: str, msg: Message) -> None:
-        check_publish(key, msg)
-        data = codec.encode(msg)
-        self.diagnostics.count_published(key)
-        self._send(key, data, msg.stamp_ns)
-
-    def publish_raw(self, key: str, data: bytes) -> None:
-        """Publish bytes as they are (replay, tools), with the key's QoS."""
-        check_publish(key, None)
-        self.diagnostics.count_published(key)
-        self._send(key, bytes(data), None)
-
     def _wire(self, key: str, data: bytes) -> None:
         stream = check_publish(key, None)
         publisher = self._publisher(key, stream)
