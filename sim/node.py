@@ -86,10 +86,11 @@ BELIEF_TIMEOUT_S = 30.0
 and proceeding without it would make the run depend on the wall clock."""
 MISSED = "missed a tick"
 """The diagnostics reason of a tick a consumer had not answered when the next was due (free running)."""
-CONSUMERS = {"filter": "filter/belief", "sequencer": "sequencer/status"}
-"""The processes whose output for a tick ``--rate max`` waits for, and the key of that output."""
 OUTPUTS = {"filter": ("filter/belief", "filter/features"), "sequencer": ("sequencer/status",)}
-"""Every key whose message stamped with a tick says its consumer answered that tick."""
+"""The processes whose output for a tick ``--rate max`` waits for, and every key whose message
+stamped with a tick says that process answered it."""
+CONSUMERS = {p: keys[0] for p, keys in OUTPUTS.items()}
+"""Each of them by its main output (the key its diagnostics name)."""
 
 
 

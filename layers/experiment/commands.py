@@ -65,15 +65,17 @@ def report_entry(summary: dict) -> dict:
     return out
 
 
-def recorded_trace(path: Path | str, keys: Iterable[str] | None = None) -> Trace:
+def recorded_trace(path: Path | str, keys: Iterable[str] | None = None, run: dict[str, str] | None = None) -> Trace:
     """The :class:`~layers.experiment.trace.Trace` of a recording (``keys``: default the belief
-    scoring's, :data:`~layers.experiment.trace.BELIEF_KEYS`), with the run's metadata; raises
+    scoring's, :data:`~layers.experiment.trace.BELIEF_KEYS`), with ``run`` as its description
+    (default: the recording's metadata); raises
     :class:`~layers.transport.recording.RecordingError` naming the file."""
     from layers.experiment import trace as trace_mod
     from layers.transport.recording import read_recording, run_metadata
 
     _, rows = read_recording(path)
-    return trace_mod.from_rows(rows, keys=trace_mod.BELIEF_KEYS if keys is None else keys, run=run_metadata(path))
+    return trace_mod.from_rows(rows, keys=trace_mod.BELIEF_KEYS if keys is None else keys,
+                               run=run_metadata(path) if run is None else run)
 
 
 def cmd_report(args: argparse.Namespace) -> int:
@@ -243,8 +245,7 @@ def _run_distributed(spec: RunSpec, keep: Path | None = None) -> tuple[Trace, di
         failed = {n: p["exit"] for n, p in summary["processes"].items() if p["exit"] not in (0, None, -15)}
         if failed or summary["events"]:
             raise RuntimeError(f"distributed run {spec} failed: exits {failed}, events {summary['events']}")
-        trace = recorded_trace(record)
-        trace.run = run
+        trace = recorded_trace(record, run=run)
         rejected = {n: p["rejected_reasons"] for n, p in summary["processes"].items() if p["rejected_reasons"]}
     return trace, rejected
 

@@ -166,9 +166,9 @@ def _score(record: Path) -> dict | None:
     (None for a recording without ``sim/truth``: no simulator, or another robot)."""
     from layers.experiment.commands import recorded_trace
     from layers.experiment.score import score
-    from layers.experiment.trace import KEYS
+    from layers.experiment.trace import SCORING_KEYS
 
-    trace = recorded_trace(record, keys=KEYS)
+    trace = recorded_trace(record, keys=SCORING_KEYS)   # the decision score reads only these
     if not trace.intents:
         return None
     s = score(trace).summary()

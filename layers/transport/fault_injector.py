@@ -53,10 +53,19 @@ def touched(event: FaultEvent, keys: Iterable[str]) -> tuple[str, ...]:
     if event.kind not in HOLDING:
         return ()
     if event.kind == "clock_offset":
-        named = event.params.get("keys")
-        hit = {item.split("=")[0] for item in named.split(",")} if isinstance(named, str) else set()
+        hit = _named_keys(event.params.get("keys"))
         return tuple(k for k in keys if k in hit)
     return tuple(k for k in keys if keyexpr.intersects(event.target, k))
+
+
+def _keys_param(counts: dict[str, int]) -> str:
+    """An effect report's ``keys`` parameter: ``key=count`` pairs, comma-separated."""
+    return ",".join(f"{k}={n}" for k, n in sorted(counts.items()))
+
+
+def _named_keys(param: object) -> set[str]:
+    """The keys of a ``keys`` parameter (:func:`_keys_param`); none if it is not a string."""
+    return {item.split("=")[0] for item in param.split(",")} if isinstance(param, str) else set()
 
 
 class Unwaited:
@@ -164,7 +173,7 @@ class FaultInjector:
         params = {"id": fault.fault_id, "process": self.bus.process, "affected": effect.affected}
         if effect.first_ns is not None:
             params["first_ns"] = effect.first_ns
-        params["keys"] = ",".join(f"{k}={n}" for k, n in sorted(effect.keys.items()))
+        params["keys"] = _keys_param(effect.keys)
         if not active:
             if effect.last_ns is not None:
                 params["last_ns"] = effect.last_ns
