@@ -46,7 +46,8 @@ def test_dominance_pruning_changes_no_value_and_no_action_anywhere(seed, K, S):
     small = AlphaPolicy(G[~drop], A[~drop])
     B = corner_and_edge_beliefs(S, rng)
     np.testing.assert_array_equal(small.act(B), full.act(B))
-    np.testing.assert_array_equal(small.values(B), full.values(B))
+    # equal up to the last bit of a float: a matrix product over fewer rows may sum in another order
+    np.testing.assert_allclose(small.values(B), full.values(B), rtol=0, atol=1e-12)
 
 
 def test_compact_keeps_b0_and_the_actions_on_the_sampled_beliefs():
