@@ -20,6 +20,7 @@ DEFAULT = Path(__file__).resolve().parents[1].parent / "shared" / "pomdp-benchma
 CHILD = r"""
 import json, resource, sys, time
 from layers.pomdp import cassandra, mdp
+from layers.pomdp.anytime import Stop
 t0 = time.perf_counter()
 try:
     m = cassandra.read(sys.argv[1])
@@ -28,7 +29,7 @@ except ValueError as exc:
     sys.exit(0)
 t1 = time.perf_counter()
 horizon = 100 if m.discount >= 1.0 else None  # undiscounted: a 100-step value
-p = mdp.qmdp(m, precision=1e-6, max_iter=horizon)
+p = mdp.qmdp(m, Stop(precision=1e-6, max_iterations=horizon))
 t2 = time.perf_counter()
 print(json.dumps({
     "S": m.n_states, "A": m.n_actions, "O": m.n_observations, "sparse": m.sparse,

@@ -39,6 +39,7 @@ import numpy as np  # noqa: E402
 import time  # noqa: E402
 
 from layers.pomdp import cassandra, hsvi, hybrid, pbvi, perseus, sarsop  # noqa: E402
+from layers.pomdp.anytime import Stop  # noqa: E402
 from layers.pomdp.simulate import evaluate  # noqa: E402
 
 BENCHMARKS = Path(__file__).resolve().parents[1].parent / "shared" / "pomdp-benchmarks"
@@ -81,7 +82,7 @@ def pick(names: str | None, choices: list[str], kind: str) -> list[str]:
 
 def run_one(m, name: str, limit: float, args) -> dict:
     start = time.perf_counter()
-    s = SOLVERS[name].solve(m, time_limit_s=limit, precision=args.precision, rng=np.random.default_rng(args.seed))
+    s = SOLVERS[name].solve(m, Stop(limit, args.precision), rng=np.random.default_rng(args.seed))
     wall = time.perf_counter() - start
     mean = ci = None
     if args.runs >= 2:

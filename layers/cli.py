@@ -129,6 +129,7 @@ class _Progress:
 
 def cmd_solve(args: argparse.Namespace) -> int:
     from layers.pomdp import solvers
+    from layers.pomdp.anytime import Stop
 
     args.solver = args.solver or solvers.DEFAULT
     names = [*solvers.SOLVERS, HIERARCHICAL]
@@ -152,7 +153,7 @@ def cmd_solve(args: argparse.Namespace) -> int:
     if args.solver == HIERARCHICAL:
         return _solve_hierarchical(args, model)
     precision = args.precision if args.precision is not None else solvers.default_precision(args.solver)
-    lim = solvers.Limits(args.time_limit, precision, args.horizon, _Progress(not args.json))
+    lim = solvers.Limits(Stop(args.time_limit, precision, progress=_Progress(not args.json)), args.horizon)
     t1 = time.perf_counter()
     result = solvers.solve(model, args.solver, lim)
     elapsed = time.perf_counter() - t1
@@ -194,11 +195,12 @@ def cmd_solve(args: argparse.Namespace) -> int:
 def _solve_hierarchical(args: argparse.Namespace, model) -> int:
     """``solve --solver hpomdp``: every subtask bottom-up, then a table of their sizes."""
     from layers.pomdp import hpomdp
+    from layers.pomdp.anytime import Stop
 
     if args.horizon is not None:
         raise CliError(f"--horizon: --solver {HIERARCHICAL} solves the discounted infinite-horizon subtasks")
     h = load_hierarchy(args.model, model, args.hierarchy)
-    settings = hpomdp.Settings(precision=args.precision, time_limit_s=args.time_limit)
+    settings = hpomdp.Settings(stop=Stop(args.time_limit, args.precision))
     t1 = time.perf_counter()
     policy = hpomdp.solve(model, h, settings)
     elapsed = time.perf_counter() - t1

@@ -38,6 +38,7 @@ import numpy as np
 
 from layers.kb.library import shipped
 from layers.pomdp import hpomdp, simulate, solvers
+from layers.pomdp.anytime import Stop
 from layers.pomdp.hierarchy import Hierarchy
 from layers.pomdp.model import Pomdp
 from layers.pomdp.policy import Policy
@@ -133,11 +134,12 @@ def solve_all(m: Pomdp, hierarchies: Sequence[Hierarchy], *, solver: str, precis
               time_limit_s: float | None = None, seed: int = 0) -> dict[str, tuple[Policy, float, dict]]:
     """The MDP, the flat POMDP and one H-POMDP per hierarchy, each with its solve CPU time and a
     report: {"MDP": (policy, cpu_s, {}), "POMDP": ..., "H-POMDP 1": (policy, cpu_s, meta), ...}."""
-    mdp, t_mdp = _timed(lambda: solvers.solve(m, "mdp", solvers.Limits(time_limit_s, 1e-6)))
-    flat, t_flat = _timed(lambda: solvers.solve(m, solver, solvers.Limits(time_limit_s, precision, None, None, seed)))
+    mdp, t_mdp = _timed(lambda: solvers.solve(m, "mdp", solvers.Limits(Stop(time_limit_s, 1e-6))))
+    stop = Stop(time_limit_s, precision)
+    flat, t_flat = _timed(lambda: solvers.solve(m, solver, solvers.Limits(stop, seed=seed)))
     out = {"MDP": (solvers.execution_policy(mdp.policy), t_mdp, {}),
            "POMDP": (flat.policy, t_flat, {"vectors": len(flat.policy), "lower": flat.lower, "upper": flat.upper})}
-    settings = hpomdp.Settings(solver=solver, precision=precision, time_limit_s=time_limit_s, seed=seed)
+    settings = hpomdp.Settings(solver=solver, stop=stop, seed=seed)
     for i, h in enumerate(hierarchies, start=1):
         hp, t_h = _timed(lambda h=h: hpomdp.solve(m, h, settings))
         out[f"H-POMDP {i}"] = (hp, t_h, {"vectors": len(hp), "description": h.description,

@@ -27,14 +27,12 @@ max_k Γ_k · b ≤ V*(b) stays true whatever is backed up or pruned.
 from __future__ import annotations
 
 import logging
-import math
-import time
-from dataclasses import dataclass, field
-from typing import Callable
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
 
+from layers.pomdp.anytime import Anytime
 from layers.pomdp.model import ModelError, Pomdp
 from layers.pomdp.policy import AlphaPolicy
 
@@ -384,44 +382,8 @@ class Lower:
         return self.n >= self.G.shape[0] - 1 or self.n > 2 * self.pruned_at + 64
 
 
-Progress = Callable[..., None]
-
-
-@dataclass
-class Anytime:
-    """The clock, limits and progress reports shared by the point-based solvers."""
-
-    who: str
-    time_limit_s: float | None
-    precision: float
-    progress: Progress | None
-    start: float = field(default_factory=time.perf_counter)
-
-    def elapsed(self) -> float:
-        return time.perf_counter() - self.start
-
-    def expired(self) -> bool:
-        return self.time_limit_s is not None and self.elapsed() >= self.time_limit_s
-
-    def remaining(self) -> float | None:
-        return None if self.time_limit_s is None else max(0.0, self.time_limit_s - self.elapsed())
-
-    def report(self, iteration: int, gap: float, *, lower: float, upper: float | None, vectors: int, beliefs: int) -> None:
-        elapsed = self.elapsed()
-        log.debug("%s: iteration %d, lower %.6g, upper %s, gap %.3g, %d vectors, %d beliefs, %.2f s",
-                  self.who, iteration, lower, "-" if upper is None else f"{upper:.6g}", gap, vectors, beliefs, elapsed)
-        if self.progress is not None:
-            self.progress(iteration, gap, elapsed, lower=lower, upper=upper, vectors=vectors, beliefs=beliefs)
-
-
-def check(who: str, m: Pomdp, time_limit_s: float | None, precision: float, rng: np.random.Generator) -> None:
-    """Raise ValueError unless the limits make sense; point-based solvers need γ < 1."""
-    if not (isinstance(precision, (int, float)) and math.isfinite(precision) and precision > 0):
-        raise ValueError(f"{who}: precision {precision!r}, expected a finite number > 0")
-    if time_limit_s is not None and not (
-        isinstance(time_limit_s, (int, float)) and not math.isnan(time_limit_s) and time_limit_s >= 0
-    ):
-        raise ValueError(f"{who}: time_limit_s {time_limit_s!r}, expected a number >= 0 or None")
+def check(who: str, m: Pomdp, rng: np.random.Generator) -> None:
+    """Raise unless the solver can run: point-based solvers need a Generator and γ < 1."""
     if not isinstance(rng, np.random.Generator):
         raise ValueError(f"{who}: rng {rng!r}, expected a numpy.random.Generator")
     if m.discount >= 1.0:

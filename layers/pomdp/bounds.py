@@ -20,21 +20,19 @@ and max_a alpha_a · b ≤ V*(b). Started from min R / (1 − γ), the iterates 
 and each is a valid lower bound.
 
 Both iterations are γ-contractions and stop like value iteration (see :mod:`layers.pomdp.mdp`):
-when γ·residual/(1 − γ) < precision. For γ = 1 neither bound exists; ``max_iter`` is then
+when γ·residual/(1 − γ) < precision (default 1e-6), at the time limit or after ``max_iterations``
+(:class:`~layers.pomdp.anytime.Stop`). For γ = 1 neither bound exists; ``max_iterations`` is then
 required, the iteration starts from 0 and the vectors are k-step (finite-horizon) values.
 """
 
 from __future__ import annotations
 
 import logging
-import time
 
 import numpy as np
 
-from layers.pomdp.mdp import (
-    ITERATIONS_BEFORE_SOLVE, FixedPoint, Progress, check_limits, fixed_point, fixed_policy_value, solution_meta,
-    value_iteration,
-)
+from layers.pomdp.anytime import Stop
+from layers.pomdp.mdp import FixedPoint, before_solve, fixed_point, fixed_policy_value, iterate, solution_meta, start_clock
 from layers.pomdp.model import Pomdp
 from layers.pomdp.policy import AlphaPolicy
 
@@ -66,35 +64,24 @@ def fib_backup(m: Pomdp, alpha: np.ndarray, Z: list[np.ndarray] | None = None) -
     return out
 
 
-def fast_informed_bound(
-    m: Pomdp,
-    *,
-    precision: float = 1e-6,
-    max_iter: int | None = None,
-    time_limit_s: float | None = None,
-    progress: Progress | None = None,
-) -> AlphaPolicy:
+def fast_informed_bound(m: Pomdp, stop: Stop = Stop()) -> AlphaPolicy:
     """The fast informed bound as an AlphaPolicy (vectors (A, S), actions arange(A)); an upper bound.
 
-    Runs QMDP first (same precision; ``max_iter`` caps each phase, the time limit covers both),
-    then the FIB iteration from QMDP's Q. ``meta`` gives solver "fib", bound "upper", the FIB iterations,
-    residual, error bound and converged flag, and the QMDP iterations under ``qmdp_iterations``.
+    Runs QMDP first (same precision; ``max_iterations`` caps each phase, the time limit covers
+    both), then the FIB iteration from QMDP's Q. ``meta`` gives solver "fib", bound "upper", the
+    FIB iterations, residual, error bound and converged flag, and the QMDP iterations under
+    ``qmdp_iterations``.
     """
-    check_limits("fast_informed_bound", m, precision, max_iter, time_limit_s)
-    start = time.perf_counter()
+    clock = start_clock("fast_informed_bound", m, stop)
     if m.discount >= 1.0:
         alpha0, qmdp_iterations = np.zeros(m.R.shape), 0  # k steps from 0 bound the k-step value
     else:
-        sol = value_iteration(m, precision=precision, max_iter=max_iter, time_limit_s=time_limit_s, progress=progress)
+        sol = iterate(m, clock)
         alpha0, qmdp_iterations = sol.Q, sol.iterations
-    remaining_s = None if time_limit_s is None else max(0.0, time_limit_s - (time.perf_counter() - start))
     Z = [m.obs_dense(a) for a in range(m.n_actions)]
-    fp = fixed_point(
-        lambda alpha: fib_backup(m, alpha, Z), alpha0, discount=m.discount, precision=precision,
-        max_iter=max_iter, time_limit_s=remaining_s, progress=progress,
-        first_iteration=qmdp_iterations + 1,
-    )
-    meta = solution_meta("fib", "upper", m, fp, precision)
+    fp = fixed_point(lambda alpha: fib_backup(m, alpha, Z), alpha0, discount=m.discount, clock=clock,
+                     cap=clock.max_iterations, first_iteration=qmdp_iterations + 1)
+    meta = solution_meta("fib", "upper", m, fp, clock.precision)
     meta["qmdp_iterations"] = qmdp_iterations
     if not fp.converged:
         log.info("fast_informed_bound: '%s' stopped after %d iterations, residual %.3g", m.name, fp.iterations, fp.residual)
@@ -112,39 +99,26 @@ def blind_backup(m: Pomdp, alpha: np.ndarray) -> np.ndarray:
 def _blind_solved(m: Pomdp, fp: FixedPoint) -> FixedPoint:
     """Each blind policy's value solved exactly, (I − γ T[a]) alpha_a = R[a], shifted down by its
     certified error γ·r/(1 − γ) (r the residual) so that rounding cannot lift it above the truth."""
-    start = time.perf_counter()
     alpha = np.stack([fixed_policy_value(m, np.full(m.n_states, a)) for a in range(m.n_actions)])
     residual = float(np.max(np.abs(blind_backup(m, alpha) - alpha)))
     error = m.discount * residual / (1.0 - m.discount)
-    return FixedPoint(alpha - error, fp.iterations + 1, residual, error, True, fp.elapsed_s + time.perf_counter() - start)
+    return FixedPoint(alpha - error, fp.iterations + 1, residual, error, True)
 
 
-def blind_policy(
-    m: Pomdp,
-    *,
-    precision: float = 1e-6,
-    max_iter: int | None = None,
-    time_limit_s: float | None = None,
-    progress: Progress | None = None,
-) -> AlphaPolicy:
+def blind_policy(m: Pomdp, stop: Stop = Stop()) -> AlphaPolicy:
     """The blind-policy lower bound as an AlphaPolicy (vectors (A, S), actions arange(A)).
 
     ``meta`` gives solver "blind", bound "lower", iterations, residual, error bound, converged.
     """
-    check_limits("blind_policy", m, precision, max_iter, time_limit_s)
+    clock = start_clock("blind_policy", m, stop)
     if m.discount < 1.0:
         alpha0 = np.full(m.R.shape, m.R.min() / (1.0 - m.discount))
     else:
         alpha0 = np.zeros(m.R.shape)
-    cap = max_iter
-    if m.discount < 1.0:
-        cap = ITERATIONS_BEFORE_SOLVE if max_iter is None else min(max_iter, ITERATIONS_BEFORE_SOLVE)
-    fp = fixed_point(
-        lambda alpha: blind_backup(m, alpha), alpha0, discount=m.discount, precision=precision,
-        max_iter=cap, time_limit_s=time_limit_s, progress=progress,
-    )
-    if not fp.converged and m.discount < 1.0 and fp.iterations == cap and (max_iter is None or max_iter > cap):
+    cap = before_solve(clock, m)
+    fp = fixed_point(lambda alpha: blind_backup(m, alpha), alpha0, discount=m.discount, clock=clock, cap=cap)
+    if not fp.converged and m.discount < 1.0 and fp.iterations == cap and not clock.spent(fp.iterations):
         fp = _blind_solved(m, fp)
     if not fp.converged:
         log.info("blind_policy: '%s' stopped after %d iterations, residual %.3g", m.name, fp.iterations, fp.residual)
-    return AlphaPolicy(fp.x, np.arange(m.n_actions), solution_meta("blind", "lower", m, fp, precision))
+    return AlphaPolicy(fp.x, np.arange(m.n_actions), solution_meta("blind", "lower", m, fp, clock.precision))

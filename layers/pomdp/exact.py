@@ -41,7 +41,8 @@ V_t(b0) is guaranteed, whatever pruning removed. Three upper bounds hold, and th
 - U(b0) itself.
 
 The first two are sup-norm bounds on V* − V_t; iteration stops when the smaller is below
-``precision`` (``converged``), at ``time_limit_s``, or on KeyboardInterrupt.
+``precision`` (``converged``; default 1e-6), at the time limit, after ``max_iterations``
+backups (:class:`~layers.pomdp.anytime.Stop`), or on KeyboardInterrupt.
 
 Finite horizon (``horizon=H``, any γ). V_0 = {0} (labelled action 0) and V_H = H^H 0 is the optimal
 H-step value Σ_{t<H} γ^t r_t; its vectors' actions are the first action with H steps to go. After
@@ -59,12 +60,12 @@ import logging
 import math
 import time
 from dataclasses import dataclass
-from typing import Callable
 
 import numpy as np
 import scipy.sparse as sp
 from scipy.optimize import linprog
 
+from layers.pomdp.anytime import BOUND_PRECISION, Anytime, Stop
 from layers.pomdp.bounds import blind_policy, fast_informed_bound
 from layers.pomdp.model import Pomdp, dense_stack
 from layers.pomdp.policy import AlphaPolicy
@@ -84,10 +85,6 @@ BATCH = 256
 
 SEEDS_PER_STATE = 32
 """Fixed sample beliefs per state used as prune seeds (:func:`sample_beliefs`), besides witnesses."""
-
-Progress = Callable[..., None]
-"""Called after each iteration as progress(iteration, residual, elapsed_s, vectors=K)."""
-
 
 class _Deadline(Exception):
     """The time limit passed in the middle of an iteration."""
@@ -329,15 +326,9 @@ def backup(
 
 
 # -- the solver ------------------------------------------------------------------------------
-def _check(m: Pomdp, time_limit_s: float | None, precision: float, horizon: int | None) -> None:
-    if not (isinstance(precision, (int, float)) and math.isfinite(precision) and precision > 0):
-        raise ValueError(f"exact: precision {precision!r}, expected a finite number > 0")
+def _check(m: Pomdp, horizon: int | None) -> None:
     if horizon is not None and (isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1):
         raise ValueError(f"exact: horizon {horizon!r}, expected an integer >= 1 or None")
-    if time_limit_s is not None and not (
-        isinstance(time_limit_s, (int, float)) and not math.isnan(time_limit_s) and time_limit_s >= 0
-    ):
-        raise ValueError(f"exact: time_limit_s {time_limit_s!r}, expected a number >= 0 or None")
     if horizon is None and m.discount >= 1.0:
         raise ValueError(
             f"exact: model '{m.name}' has discount 1, so there is no infinite-horizon value to converge to; "
@@ -350,23 +341,16 @@ def _discounted_sum(gamma: float, n: int) -> float:
     return float(n) if gamma == 1.0 else (1.0 - gamma**n) / (1.0 - gamma)
 
 
-def solve(
-    m: Pomdp,
-    *,
-    time_limit_s: float | None = None,
-    precision: float = 1e-6,
-    horizon: int | None = None,
-    progress: Progress | None = None,
-) -> ExactSolution:
-    """Exact value iteration (module doc): to ``precision`` (γ < 1) or for ``horizon`` steps.
+def solve(m: Pomdp, stop: Stop = Stop(), *, horizon: int | None = None) -> ExactSolution:
+    """Exact value iteration (module doc): to ``stop``'s precision (γ < 1) or for ``horizon`` steps.
 
     Sparse models are made dense first. ``meta`` records solver "exact", bound ("lower"; "none"
     for a finite horizon), iterations, residual, error_bound (a sup-norm bound on the error of
     V_t), converged, horizon, epsilon, vectors, lower, upper, timed_out, interrupted, elapsed_s.
     """
-    _check(m, time_limit_s, precision, horizon)
-    start = time.perf_counter()
-    deadline = None if time_limit_s is None else start + time_limit_s
+    _check(m, horizon)
+    clock = Anytime("exact", stop, precision=BOUND_PRECISION)
+    precision, deadline = clock.precision, clock.deadline()
     if m.sparse:
         log.info("exact: making the sparse model '%s' (%d states) dense", m.name, m.n_states)
     md = m.to_dense()
@@ -374,9 +358,10 @@ def solve(
     span = float(md.R.max() - md.R.min())
     if horizon is None:
         scale = span / (1.0 - gamma)
-        V0 = blind_policy(md, precision=max(1e-12, 1e-9 * scale)).vectors
+        tight = Stop(precision=max(1e-12, 1e-9 * scale))
+        V0 = blind_policy(md, tight).vectors
         A0 = np.arange(md.n_actions)
-        U = fast_informed_bound(md, precision=max(1e-12, 1e-9 * scale)).vectors
+        U = fast_informed_bound(md, tight).vectors
     else:
         scale = span * _discounted_sum(gamma, horizon)
         V0, A0, U = np.zeros((1, md.n_states)), np.zeros(1, dtype=int), None
@@ -409,14 +394,14 @@ def solve(
             r = sup_norm(nV, V, scale=scale, deadline=deadline)
             lo, hi, err = bounds(nV, t + 1, r)
             state = (nV, nA, nW, t + 1, r, lo, hi, err)
-            elapsed = time.perf_counter() - start
-            if progress is not None:
-                progress(t + 1, r, elapsed, vectors=nV.shape[0])
+            clock.report(t + 1, r, vectors=nV.shape[0])
             if horizon is None and err < precision:
                 converged = True
                 break
-            if deadline is not None and time.perf_counter() > deadline:
+            if clock.expired():
                 timed_out = True
+                break
+            if clock.spent(t + 1):
                 break
     except _Deadline:
         timed_out = True
@@ -443,7 +428,7 @@ def solve(
         "upper": float(hi),
         "timed_out": bool(timed_out),
         "interrupted": bool(interrupted),
-        "elapsed_s": float(time.perf_counter() - start),
+        "elapsed_s": float(clock.elapsed()),
     }
     if not converged:
         log.info("exact: '%s' stopped after %d iterations, bound gap %.3g", md.name, t, err)

@@ -45,6 +45,7 @@ import numpy as np
 
 from layers.pomdp import solvers
 from layers.pomdp.abstraction import minimise
+from layers.pomdp.anytime import Stop
 from layers.pomdp.hierarchy import Hierarchy
 from layers.pomdp.model import ModelError, Pomdp, dense_stack
 from layers.pomdp.policy import AlphaPolicy
@@ -199,13 +200,14 @@ START = ("uniform", "initial")
 
 @dataclass(frozen=True)
 class Settings:
-    """How each subtask is solved when the hierarchy does not say: solver, precision, and the
-    time limit and seed passed to every subtask's solver; ``start`` is the belief the subtasks
-    below the root are solved from ("uniform", or the model's "initial" b_0; module doc)."""
+    """How each subtask is solved when the hierarchy does not say: the solver, and when it stops
+    (``stop``'s precision, if given, where the hierarchy gives none; its time limit and iteration
+    cap for every subtask), with the seed passed to every subtask's solver; ``start`` is the
+    belief the subtasks below the root are solved from ("uniform", or the model's "initial" b_0;
+    module doc)."""
 
     solver: str = DEFAULT_SOLVER
-    precision: float | None = None
-    time_limit_s: float | None = None
+    stop: Stop = Stop()
     seed: int = 0
     start: str = "uniform"
 
@@ -216,12 +218,13 @@ class Settings:
 
 def solve_subtask(sub: Pomdp, solver: str, precision: float, settings: Settings, abstraction: bool
                   ) -> tuple[AlphaPolicy, dict]:
-    """Solve one subtask model (minimised first when ``abstraction``); the policy's vectors are
-    over ``sub``'s states. Returns it and a report (sizes before and after, solver, times, bounds)."""
+    """Solve one subtask model (minimised first when ``abstraction``) to ``precision`` within the
+    rest of ``settings.stop``; the policy's vectors are over ``sub``'s states. Returns it and a
+    report (sizes before and after, solver, times, bounds)."""
     start_wall, start_cpu = time.perf_counter(), time.process_time()
     ab = minimise(sub) if abstraction else None
     model = ab.model if ab is not None else sub
-    lim = solvers.Limits(settings.time_limit_s, precision, None, None, settings.seed)
+    lim = solvers.Limits(replace(settings.stop, precision=precision), seed=settings.seed)
     s = solvers.solve(model, solver, lim)
     vectors = ab.lift(s.policy.vectors) if ab is not None else s.policy.vectors
     report = {
@@ -239,7 +242,7 @@ def solve(m: Pomdp, h: Hierarchy, settings: Settings = Settings()) -> Hierarchic
     """Solve every subtask of ``h`` bottom-up on ``m`` and return the hierarchical policy.
 
     Each task's solver and precision are the hierarchy's (per task, else its default), else
-    ``settings``'; the default precision is the solver's (:func:`solvers.default_precision`).
+    ``settings.stop``'s; the default precision is the solver's (:func:`solvers.default_precision`).
     ``meta["subtasks"]`` lists each subtask's report in solving order.
     """
     if tuple(m.actions) != h.actions:
@@ -253,8 +256,8 @@ def solve(m: Pomdp, h: Hierarchy, settings: Settings = Settings()) -> Hierarchic
         if task != h.root and settings.start == "uniform":
             sub = sub.replace(initial=uniform)
         solver = h.solver_of(task, settings.solver)
-        precision = h.precision_of(task, settings.precision if settings.precision is not None
-                                   else solvers.default_precision(solver))
+        given = settings.stop.precision
+        precision = h.precision_of(task, given if given is not None else solvers.default_precision(solver))
         policy, report = solve_subtask(sub, solver, precision, settings, h.abstraction)
         local[task] = LocalPolicy(task, h.tasks[task].children, policy)
         reports.append({"task": task, "children": list(h.tasks[task].children), **report})

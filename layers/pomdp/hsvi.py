@@ -21,8 +21,9 @@ Exploration (one trial from b_0, depth-first): at belief b of depth t, stop when
 U(b) − L(b) ≤ ε γ^{−t}; else go to τ(b, a*, o*) with a* = argmax_a Q_U(b, a) and
 o* = argmax_o P(o | b, a*) [U − L − ε γ^{−(t+1)}](τ(b, a*, o)); both bounds are backed up at
 each belief on the way down and again on the way back. ε = ``precision``. Trials repeat until
-U(b_0) − L(b_0) < ``precision``, the time limit, Ctrl-C (the policy so far is returned with
-``meta["interrupted"] = True``) or ``max_iterations`` trials (default 100,000).
+U(b_0) − L(b_0) < ``precision`` (default 1e-3), the time limit, Ctrl-C (the policy so far is
+returned with ``meta["interrupted"] = True``) or ``max_iterations`` trials (default 100,000): the
+:class:`~layers.pomdp.anytime.Stop` given to ``solve``.
 
 Engineering beyond the paper (each an option of :class:`Search`, passed through ``solve``):
 
@@ -52,9 +53,8 @@ import math
 import numpy as np
 
 from layers.pomdp import bounds
-from layers.pomdp.backup import (
-    BLOCK_ELEMENTS, Anytime, Dynamics, Lower, Solution, backup, backup_one, check, solution, store_size,
-)
+from layers.pomdp.anytime import SEARCH_PRECISION, Anytime, Stop
+from layers.pomdp.backup import BLOCK_ELEMENTS, Dynamics, Lower, Solution, backup, backup_one, check, solution, store_size
 from layers.pomdp.model import Pomdp
 from layers.suggest import suggest
 from layers.pomdp.belief import update_batch
@@ -203,7 +203,7 @@ class Search:
     """The state shared by HSVI2 and SARSOP: dynamics, both bounds, the node computations."""
 
     def __init__(
-        self, m: Pomdp, clock: Anytime, precision: float, *, rng: np.random.Generator,
+        self, m: Pomdp, clock: Anytime, *, rng: np.random.Generator,
         sweep_share: float = 0.4, upper_share: float = 0.1, sweep_size: int = 512, relative_target: float = 0.0,
         rollouts: int = 0,
     ) -> None:
@@ -217,8 +217,9 @@ class Search:
         self.sweep_size = int(min(sweep_size, max(16, 2e6 // m.n_states)))  # one sweep stays short on big models
         self.sweeps = 0
         self.dyn = Dynamics(m)
-        blind = bounds.blind_policy(m, precision=precision, time_limit_s=clock.remaining())
-        fib = bounds.fast_informed_bound(m, precision=precision, time_limit_s=clock.remaining())
+        precision = clock.precision
+        blind = bounds.blind_policy(m, clock.part())
+        fib = bounds.fast_informed_bound(m, clock.part())
         capacity = store_size(m.n_states)
         self.lower = Lower(blind.vectors, blind.actions, capacity, m.n_observations)
         self.upper = Upper(fib.vectors, capacity)
@@ -453,21 +454,20 @@ class Search:
         return len(path)
 
 
-def run(
-    who: str, m: Pomdp, search_cls, *, time_limit_s, precision, rng, progress, max_iterations: int, **options
-) -> Solution:
-    """The anytime loop shared by HSVI2 and SARSOP."""
-    check(who, m, time_limit_s, precision, rng)
+def run(who: str, m: Pomdp, search_cls, stop: Stop, *, rng: np.random.Generator, **options) -> Solution:
+    """The anytime loop shared by HSVI2, SARSOP and the hybrid (at most 100,000 trials)."""
+    check(who, m, rng)
     known = [k for k, p in inspect.signature(search_cls.__init__).parameters.items() if p.kind is p.KEYWORD_ONLY]
     for k in options:
         if k not in known or k == "rng":
             raise ValueError(f"{who}: unknown option '{k}'{suggest(k, known)}; expected one of {', '.join(known[1:])}")
-    clock = Anytime(who, time_limit_s, precision, progress)
-    search = search_cls(m, clock, precision, rng=rng, **options)
+    clock = Anytime(who, stop, precision=SEARCH_PRECISION, max_iterations=100_000)
+    precision = clock.precision
+    search = search_cls(m, clock, rng=rng, **options)
     iteration, interrupted = 0, False
     lower, upper = search.bounds_at_start()
     try:
-        while iteration < max_iterations and upper - lower >= precision and not clock.expired():
+        while upper - lower >= precision and not clock.done(iteration):
             depth = search.trial(max(precision, search.relative_target * (upper - lower)))
             iteration += 1
             search.maintain()
@@ -484,18 +484,8 @@ def run(
                     beliefs=search.upper.n, clock=clock, interrupted=interrupted, **search.meta())
 
 
-def solve(
-    m: Pomdp,
-    *,
-    time_limit_s: float | None = None,
-    precision: float = 1e-3,
-    rng: np.random.Generator,
-    progress=None,
-    max_iterations: int = 100_000,
-    **options,
-) -> Solution:
-    """HSVI2 on ``m`` (dense or sparse); see the module doc. ``options`` are those of
+def solve(m: Pomdp, stop: Stop = Stop(), *, rng: np.random.Generator, **options) -> Solution:
+    """HSVI2 on ``m`` (dense or sparse) until ``stop``; see the module doc. ``options`` are those of
     :class:`Search` (``sweep_share``, ``upper_share``, ``sweep_size``, ``rollouts``,
     ``relative_target``). ``rng`` draws the sweeps' pool beliefs (the trials are deterministic)."""
-    return run("hsvi", m, Search, time_limit_s=time_limit_s, precision=precision, rng=rng, progress=progress,
-               max_iterations=max_iterations, **options)
+    return run("hsvi", m, Search, stop, rng=rng, **options)

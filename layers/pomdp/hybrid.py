@@ -50,7 +50,8 @@ import math
 
 import numpy as np
 
-from layers.pomdp.backup import Anytime, Solution
+from layers.pomdp.anytime import Anytime, Stop
+from layers.pomdp.backup import Solution
 from layers.pomdp.hsvi import run
 from layers.pomdp.model import Pomdp
 from layers.pomdp.perseus import _unique, explore, stage
@@ -68,7 +69,7 @@ BATCH_COST = 8e4
 class Hybrid(Sarsop):
     """SARSOP's search state with Perseus stages on B_P in :meth:`maintain` (module doc)."""
 
-    def __init__(self, m: Pomdp, clock: Anytime, precision: float, *, rng: np.random.Generator, bins: int = 5,
+    def __init__(self, m: Pomdp, clock: Anytime, *, rng: np.random.Generator, bins: int = 5,
                  delta: float = 0.0, sweep_share: float | None = None, upper_share: float = 0.1, sweep_size: int = 512,
                  relative_target: float = 0.0, rollouts: int = 0, n_beliefs: int | None = None,
                  max_beliefs: int | None = None, batch: int = 16, explore_epsilon: float = 0.3,
@@ -77,13 +78,13 @@ class Hybrid(Sarsop):
         on = batched < 0.25 and (m.n_observations >= wide or m.n_states <= TINY)
         if sweep_share is None:  # Perseus's stages are the lower-bound sweeps where it runs
             sweep_share = 0.1 if on else 0.4
-        super().__init__(m, clock, precision, rng=rng, bins=bins, delta=delta, sweep_share=sweep_share,
+        super().__init__(m, clock, rng=rng, bins=bins, delta=delta, sweep_share=sweep_share,
                          upper_share=upper_share, sweep_size=sweep_size, relative_target=relative_target,
                          rollouts=rollouts)
         n = n_beliefs if n_beliefs is not None else int(min(1000, max(100, 2e6 // m.n_states)))
         self.n_beliefs, self.max_beliefs = n, (max_beliefs if max_beliefs is not None else 5 * n)
         self.batch, self.explore_epsilon = batch, explore_epsilon
-        self.tol = precision * (1.0 - m.discount) / m.discount if m.discount > 0 else math.inf
+        self.tol = clock.precision * (1.0 - m.discount) / m.discount if m.discount > 0 else math.inf
         self.batched = batched
         self.work = 0.0  # trial nodes + batched · beliefs backed up in batches (module doc)
         self.perseus_work = 0.0
@@ -173,18 +174,9 @@ class Hybrid(Sarsop):
         self.lower.prune(np.vstack([B, self.B]), self.delta)
 
 
-def solve(
-    m: Pomdp,
-    *,
-    time_limit_s: float | None = None,
-    precision: float = 1e-3,
-    rng: np.random.Generator,
-    progress=None,
-    max_iterations: int = 100_000,
-    **options,
-) -> Solution:
-    """The hybrid solver on ``m`` (dense or sparse); see the module doc. ``options``: those of
+def solve(m: Pomdp, stop: Stop = Stop(), *, rng: np.random.Generator, **options) -> Solution:
+    """The hybrid solver on ``m`` (dense or sparse) until ``stop`` (precision 1e-3 and 100,000
+    trials unless it says otherwise); see the module doc. ``options``: those of
     :class:`Hybrid` (``perseus_share``, ``wide``, ``n_beliefs``, ``max_beliefs``, ``batch``,
     ``explore_epsilon``, and SARSOP's ``bins``, ``delta``, ``sweep_share``, ...)."""
-    return run("hybrid", m, Hybrid, time_limit_s=time_limit_s, precision=precision, rng=rng, progress=progress,
-               max_iterations=max_iterations, **options)
+    return run("hybrid", m, Hybrid, stop, rng=rng, **options)

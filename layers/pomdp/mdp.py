@@ -9,13 +9,14 @@ as one (sparse or dense) matrix-vector product per action, vectorised over state
 
 Stopping. The operator is a γ-contraction in the sup norm, so after an iteration whose change
 (the Bellman residual) is r = ‖Q_{k+1} − Q_k‖_∞, ‖Q_{k+1} − Q*‖_∞ ≤ γ r / (1 − γ). Iteration stops
-when that bound is below ``precision`` (r < precision · (1 − γ) / γ), so |V − V*| < precision.
+when that bound is below ``precision`` (r < precision · (1 − γ) / γ), so |V − V*| < precision,
+or at the time limit or iteration cap of the :class:`~layers.pomdp.anytime.Stop` it is given.
 
 Starting point. For γ < 1 the iteration starts from the constant max R / (1 − γ), an upper bound
 whose Bellman image is below it; the iterates then decrease monotonically and every one of them is
 an upper bound on Q*, so the QMDP bound stays valid even when a time or iteration limit stops the
 solve early. For γ = 1 there is no such bound and no error estimate: the iteration starts from 0
-and ``max_iter`` is required; after k iterations Q is the optimal k-step (finite-horizon) value.
+and ``max_iterations`` is required; after k iterations Q is the optimal k-step (finite-horizon) value.
 
 Near-1 discounts. Value iteration needs about log(precision)/log(γ) iterations: millions at
 γ = 0.99999. When it has not converged after ``ITERATIONS_BEFORE_SOLVE`` iterations, it switches
@@ -31,7 +32,6 @@ from __future__ import annotations
 
 import logging
 import math
-import time
 from dataclasses import dataclass
 from typing import Callable
 
@@ -39,13 +39,11 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spla
 
+from layers.pomdp.anytime import BOUND_PRECISION, Anytime, Stop
 from layers.pomdp.model import ModelError, Pomdp
 from layers.pomdp.policy import AlphaPolicy
 
 log = logging.getLogger(__name__)
-
-Progress = Callable[[int, float, float], None]
-"""Called after each iteration with (iteration, residual, elapsed seconds)."""
 
 
 @dataclass(frozen=True)
@@ -62,26 +60,27 @@ class FixedPoint:
     residual: float
     error_bound: float
     converged: bool
-    elapsed_s: float
 
 
-def check_limits(
-    who: str, m: Pomdp, precision: float, max_iter: int | None, time_limit_s: float | None
-) -> None:
-    """Raise ValueError unless the solver limits make sense for this model."""
-    if not (isinstance(precision, (int, float)) and math.isfinite(precision) and precision > 0):
-        raise ValueError(f"{who}: precision {precision!r}, expected a finite number > 0")
-    if max_iter is not None and (isinstance(max_iter, bool) or not isinstance(max_iter, int) or max_iter < 1):
-        raise ValueError(f"{who}: max_iter {max_iter!r}, expected an integer >= 1 or None")
-    if time_limit_s is not None and not (
-        isinstance(time_limit_s, (int, float)) and not math.isnan(time_limit_s) and time_limit_s >= 0
-    ):
-        raise ValueError(f"{who}: time_limit_s {time_limit_s!r}, expected a number >= 0 or None")
-    if m.discount >= 1.0 and max_iter is None:
+def start_clock(who: str, m: Pomdp, stop: Stop) -> Anytime:
+    """The clock of a value-iteration solver (default precision 1e-6); raise ValueError when the
+    model is undiscounted and ``stop`` gives no horizon."""
+    c = Anytime(who, stop, precision=BOUND_PRECISION)
+    if m.discount >= 1.0 and c.max_iterations is None:
         raise ValueError(
             f"{who}: model '{m.name}' has discount 1, so the Bellman residual bounds nothing and the "
-            "iteration may never converge; expected max_iter (a finite horizon)"
+            "iteration may never converge; expected max_iterations (a finite horizon)"
         )
+    return c
+
+
+def before_solve(clock: Anytime, m: Pomdp) -> int | None:
+    """The iterations to run before a near-1 discount is solved for by linear algebra (γ < 1:
+    at most ``ITERATIONS_BEFORE_SOLVE``), else the clock's cap."""
+    cap = clock.max_iterations
+    if m.discount >= 1.0:
+        return cap
+    return ITERATIONS_BEFORE_SOLVE if cap is None else min(cap, ITERATIONS_BEFORE_SOLVE)
 
 
 def fixed_point(
@@ -89,21 +88,20 @@ def fixed_point(
     x0: np.ndarray,
     *,
     discount: float,
-    precision: float,
-    max_iter: int | None = None,
-    time_limit_s: float | None = None,
-    progress: Progress | None = None,
+    clock: Anytime,
+    cap: int | None,
     first_iteration: int = 1,
 ) -> FixedPoint:
-    """Iterate x ← step(x) from x0 until γ‖Δx‖_∞/(1−γ) < precision, max_iter or time_limit_s.
+    """Iterate x ← step(x) from x0 until γ‖Δx‖_∞/(1−γ) < the clock's precision, ``cap``
+    iterations or the clock's time limit.
 
     ``step`` must be a γ-contraction in the sup norm (every Bellman-type operator here is). At
     least one iteration is always done. ``first_iteration`` numbers the iterations reported to
-    ``progress`` (a solver with two phases continues the count).
+    the clock (a solver with two phases continues the count).
     """
     gamma = float(discount)
+    precision = clock.precision
     factor = math.inf if gamma == 0.0 else (gamma / (1.0 - gamma) if gamma < 1.0 else math.inf)
-    start = time.perf_counter()
     x = x0
     k = 0
     residual = math.inf
@@ -112,9 +110,7 @@ def fixed_point(
         residual = float(np.max(np.abs(new - x))) if new.size else 0.0
         x = new
         k += 1
-        elapsed = time.perf_counter() - start
-        if progress is not None:
-            progress(first_iteration + k - 1, residual, elapsed)
+        clock.report(first_iteration + k - 1, residual)
         if gamma == 0.0:
             error, converged = 0.0, True  # x = step(anything) is already the fixed point
         elif gamma < 1.0:
@@ -122,11 +118,9 @@ def fixed_point(
             converged = error < precision
         else:
             error, converged = math.inf, residual < precision
-        if converged or (max_iter is not None and k >= max_iter):
+        if converged or (cap is not None and k >= cap) or clock.expired():
             break
-        if time_limit_s is not None and elapsed >= time_limit_s:
-            break
-    return FixedPoint(x, k, residual, error, bool(converged), time.perf_counter() - start)
+    return FixedPoint(x, k, residual, error, bool(converged))
 
 
 @dataclass(frozen=True, eq=False)
@@ -181,14 +175,11 @@ def fixed_policy_value(m: Pomdp, policy: np.ndarray) -> np.ndarray:
     return np.asarray(spla.spsolve(A, R_pi))
 
 
-def policy_iteration(
-    m: Pomdp, Q: np.ndarray, *, time_limit_s: float | None, progress: Progress | None, first_iteration: int
-) -> FixedPoint | None:
-    """Policy iteration from the greedy policy of Q; None when the time runs out first.
+def policy_iteration(m: Pomdp, Q: np.ndarray, *, clock: Anytime, first_iteration: int) -> FixedPoint | None:
+    """Policy iteration from the greedy policy of Q; None when the clock's time runs out first.
 
     The returned Q is shifted up by its certified error bound, so it bounds Q* from above.
     """
-    start = time.perf_counter()
     policy = np.argmax(Q, axis=0)
     for k in range(1, 10 * m.n_states + 10):
         Q = bellman_of_values(m, fixed_policy_value(m, policy))
@@ -197,14 +188,12 @@ def policy_iteration(
         keep = Q[policy, np.arange(m.n_states)] >= Q[best, np.arange(m.n_states)] - 1e-12 * (1 + np.abs(Q).max())
         new = np.where(keep, policy, best)
         residual = float(np.max(np.abs(bellman(m, Q) - Q)))
-        elapsed = time.perf_counter() - start
-        if progress is not None:
-            progress(first_iteration + k - 1, residual, elapsed)
+        clock.report(first_iteration + k - 1, residual)
         if np.array_equal(new, policy):
             error = m.discount * residual / (1.0 - m.discount)
-            return FixedPoint(Q + error, k, residual, error, True, elapsed)
+            return FixedPoint(Q + error, k, residual, error, True)
         policy = new
-        if time_limit_s is not None and elapsed >= time_limit_s:
+        if clock.expired():
             return None
     return None
 
@@ -214,58 +203,45 @@ def bellman_of_values(m: Pomdp, V: np.ndarray) -> np.ndarray:
     return np.stack([m.R[a] + m.discount * np.asarray(m.trans(a) @ V) for a in range(m.n_actions)])
 
 
-def value_iteration(
-    m: Pomdp,
-    *,
-    precision: float = 1e-6,
-    max_iter: int | None = None,
-    time_limit_s: float | None = None,
-    progress: Progress | None = None,
-) -> MdpSolution:
+def value_iteration(m: Pomdp, stop: Stop = Stop()) -> MdpSolution:
     """Solve the underlying MDP of ``m`` (dense or sparse) to |V − V*| < precision (γ < 1).
 
-    For γ = 1, ``max_iter`` is required and is the horizon; ``converged`` then only says the
-    residual fell below ``precision``. ``time_limit_s`` stops after the first iteration that ends
-    past the limit (the result says ``converged=False``).
+    ``stop``'s precision defaults to 1e-6. For γ = 1, ``max_iterations`` is required and is the
+    horizon; ``converged`` then only says the residual fell below the precision. The time limit
+    stops after the first iteration that ends past it (the result says ``converged=False``).
     """
-    check_limits("value_iteration", m, precision, max_iter, time_limit_s)
+    return iterate(m, start_clock("value_iteration", m, stop))
+
+
+def iterate(m: Pomdp, clock: Anytime) -> MdpSolution:
+    """:func:`value_iteration` on a running clock (the fast informed bound's first phase shares its own)."""
+    precision = clock.precision
     if m.discount >= 1.0:
-        log.warning("value_iteration: '%s' is undiscounted; running %d steps (a finite horizon)", m.name, max_iter)
-    cap = max_iter
-    if m.discount < 1.0:
-        cap = ITERATIONS_BEFORE_SOLVE if max_iter is None else min(max_iter, ITERATIONS_BEFORE_SOLVE)
-    fp = fixed_point(
-        lambda Q: bellman(m, Q), upper_start(m), discount=m.discount, precision=precision,
-        max_iter=cap, time_limit_s=time_limit_s, progress=progress,
-    )
-    if not fp.converged and m.discount < 1.0 and fp.iterations == cap and (max_iter is None or max_iter > cap):
-        remaining = None if time_limit_s is None else max(0.0, time_limit_s - fp.elapsed_s)
+        log.warning("value_iteration: '%s' is undiscounted; running %d steps (a finite horizon)", m.name,
+                    clock.max_iterations)
+    cap = before_solve(clock, m)
+    fp = fixed_point(lambda Q: bellman(m, Q), upper_start(m), discount=m.discount, clock=clock, cap=cap)
+    if not fp.converged and m.discount < 1.0 and fp.iterations == cap and not clock.spent(fp.iterations):
         log.info("value_iteration: '%s' not converged after %d iterations; solving by policy iteration", m.name, cap)
-        pi = policy_iteration(m, fp.x, time_limit_s=remaining, progress=progress, first_iteration=cap + 1)
+        pi = policy_iteration(m, fp.x, clock=clock, first_iteration=fp.iterations + 1)
         if pi is not None:
             fp = FixedPoint(pi.x, fp.iterations + pi.iterations, pi.residual, pi.error_bound,
-                            pi.error_bound < precision or pi.converged, fp.elapsed_s + pi.elapsed_s)
+                            pi.error_bound < precision or pi.converged)
     if not fp.converged:
         log.info("value_iteration: '%s' stopped after %d iterations, residual %.3g", m.name, fp.iterations, fp.residual)
     return MdpSolution(fp.x, fp.x.max(axis=0), fp.iterations, fp.residual, fp.error_bound, fp.converged, m.discount)
 
 
-def qmdp(
-    m: Pomdp,
-    *,
-    precision: float = 1e-6,
-    max_iter: int | None = None,
-    time_limit_s: float | None = None,
-    progress: Progress | None = None,
-) -> AlphaPolicy:
+def qmdp(m: Pomdp, stop: Stop = Stop()) -> AlphaPolicy:
     """QMDP: alpha vectors Q[a] with actions a; V(b) = max_a b · Q[a] ≥ V*(b) when γ < 1.
 
-    ``meta`` records solver, bound ("upper"; "none" when γ = 1, where the vectors are the
-    k-step MDP values and ``horizon`` says k), iterations, residual, error bound, converged.
+    ``stop`` as for :func:`value_iteration`. ``meta`` records solver, bound ("upper"; "none"
+    when γ = 1, where the vectors are the k-step MDP values and ``horizon`` says k), iterations,
+    residual, error bound, converged.
     """
-    check_limits("qmdp", m, precision, max_iter, time_limit_s)
-    sol = value_iteration(m, precision=precision, max_iter=max_iter, time_limit_s=time_limit_s, progress=progress)
-    return AlphaPolicy(sol.Q, np.arange(m.n_actions), solution_meta("qmdp", "upper", m, sol, precision))
+    c = start_clock("qmdp", m, stop)
+    sol = iterate(m, c)
+    return AlphaPolicy(sol.Q, np.arange(m.n_actions), solution_meta("qmdp", "upper", m, sol, c.precision))
 
 
 def solution_meta(solver: str, bound: str, m: Pomdp, fp: FixedPoint | MdpSolution, precision: float) -> dict:

@@ -18,10 +18,11 @@ with {b_0}, and a set Γ of alpha vectors, starting with the blind policies (a l
 Bounds: lower = max_k Γ_k · b_0 (true, as every vector is the value of a conditional plan);
 upper = the fast informed bound at b_0 (:mod:`layers.pomdp.bounds`), fixed during the solve.
 
-Stopping: the time limit, the gap upper − lower below ``precision``, an interrupt (Ctrl-C: the
-best policy so far is returned with ``meta["interrupted"] = True``), or when B has reached
-``max_beliefs`` (or stopped growing) and the values on B have converged, or after
-``max_iterations`` value-update rounds (default 2,000), so it always ends.
+Stopping: the time limit, the gap upper − lower below ``precision`` (default 1e-3), an interrupt
+(Ctrl-C: the best policy so far is returned with ``meta["interrupted"] = True``), or when B has
+reached ``max_beliefs`` (or stopped growing) and the values on B have converged, or after
+``max_iterations`` value-update rounds (default 2,000), so it always ends. The precision, time
+limit and rounds are the :class:`~layers.pomdp.anytime.Stop` given to ``solve``.
 """
 
 from __future__ import annotations
@@ -32,7 +33,8 @@ import math
 import numpy as np
 
 from layers.pomdp import bounds
-from layers.pomdp.backup import BLOCK_ELEMENTS, Anytime, Dynamics, Lower, Solution, backup, check, solution, store_size
+from layers.pomdp.anytime import SEARCH_PRECISION, Anytime, Stop
+from layers.pomdp.backup import BLOCK_ELEMENTS, Dynamics, Lower, Solution, backup, check, solution, store_size
 from layers.pomdp.belief import update_batch
 from layers.pomdp.model import Pomdp
 from layers.pomdp.simulate import RowSampler, Sampler
@@ -90,35 +92,28 @@ def improve(dyn: Dynamics, B: np.ndarray, low: Lower) -> float:
 
 
 def solve(
-    m: Pomdp,
-    *,
-    time_limit_s: float | None = None,
-    precision: float = 1e-3,
-    rng: np.random.Generator,
-    progress=None,
-    max_beliefs: int = 4000,
-    sweeps: int = 30,
-    max_iterations: int = 2000,
+    m: Pomdp, stop: Stop = Stop(), *, rng: np.random.Generator, max_beliefs: int = 4000, sweeps: int = 30,
 ) -> Solution:
-    """PBVI on ``m`` (dense or sparse); see the module doc for the algorithm and stopping rules."""
-    check("pbvi", m, time_limit_s, precision, rng)
-    clock = Anytime("pbvi", time_limit_s, precision, progress)
+    """PBVI on ``m`` (dense or sparse) until ``stop``; see the module doc for the algorithm and stopping rules."""
+    check("pbvi", m, rng)
+    clock = Anytime("pbvi", stop, precision=SEARCH_PRECISION, max_iterations=2000)
+    precision = clock.precision
     dyn = Dynamics(m)
     sampler = Sampler(m)
-    blind = bounds.blind_policy(m, precision=precision, time_limit_s=clock.remaining())
-    upper = bounds.fast_informed_bound(m, precision=precision, time_limit_s=clock.remaining()).value(m.initial)
+    blind = bounds.blind_policy(m, clock.part())
+    upper = bounds.fast_informed_bound(m, clock.part()).value(m.initial)
     low = Lower(blind.vectors, blind.actions, max(store_size(m.n_states), 2 * max_beliefs), m.n_observations)
     B = m.initial[None, :].copy()
     tol = precision * (1.0 - m.discount) / m.discount if m.discount > 0 else math.inf
     iteration, interrupted = 0, False
     try:
-        while iteration < max_iterations and not clock.expired():
+        while not clock.done(iteration):
             for _ in range(sweeps):
                 gain = improve(dyn, B, low)
                 iteration += 1
                 lower = float(low.values(m.initial)[0])
                 clock.report(iteration, upper - lower, lower=lower, upper=upper, vectors=low.n, beliefs=len(B))
-                if upper - lower < precision or gain < tol or clock.expired() or iteration >= max_iterations:
+                if upper - lower < precision or gain < tol or clock.done(iteration):
                     break
             if upper - lower < precision or clock.expired():
                 break

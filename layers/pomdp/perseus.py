@@ -22,8 +22,10 @@ When a stage improves no value on B by more than precision·(1 − γ)/γ, B is 
 until it holds ``max_beliefs``.
 
 Bounds: lower = V_n(b_0) (b_0 ∈ B, so it never decreases); upper = the fast informed bound at
-b_0. Stopping: time limit, gap below ``precision``, Ctrl-C (returns the policy so far with
-``meta["interrupted"] = True``), B full and converged, or ``max_iterations`` stages (default 5,000).
+b_0. Stopping: time limit, gap below ``precision`` (default 1e-3), Ctrl-C (returns the policy so
+far with ``meta["interrupted"] = True``), B full and converged, or ``max_iterations`` stages
+(default 5,000); the precision, time limit and stages are the :class:`~layers.pomdp.anytime.Stop`
+given to ``solve``.
 """
 
 from __future__ import annotations
@@ -36,7 +38,8 @@ from typing import Callable
 import numpy as np
 
 from layers.pomdp import bounds
-from layers.pomdp.backup import Anytime, Dynamics, Lower, Solution, backup, check, solution, store_size
+from layers.pomdp.anytime import SEARCH_PRECISION, Anytime, Stop
+from layers.pomdp.backup import Dynamics, Lower, Solution, backup, check, solution, store_size
 from layers.pomdp.belief import update_batch
 from layers.pomdp.model import Pomdp
 from layers.pomdp.simulate import Sampler
@@ -121,32 +124,30 @@ def stage(dyn: Dynamics, B: np.ndarray, low: Lower, rng: np.random.Generator, ba
 
 def solve(
     m: Pomdp,
+    stop: Stop = Stop(),
     *,
-    time_limit_s: float | None = None,
-    precision: float = 1e-3,
     rng: np.random.Generator,
-    progress=None,
     n_beliefs: int | None = None,
     max_beliefs: int | None = None,
     batch: int = 16,
     explore_epsilon: float = 0.3,
-    max_iterations: int = 5000,
 ) -> Solution:
-    """Perseus on ``m`` (dense or sparse); see the module doc. ``n_beliefs`` defaults to 1,000
-    (fewer when S is large, so that B stays under about 80 MB) and ``max_beliefs`` to 5 × that."""
-    check("perseus", m, time_limit_s, precision, rng)
-    clock = Anytime("perseus", time_limit_s, precision, progress)
+    """Perseus on ``m`` (dense or sparse) until ``stop``; see the module doc. ``n_beliefs`` defaults
+    to 1,000 (fewer when S is large, so that B stays under about 80 MB) and ``max_beliefs`` to 5 × that."""
+    check("perseus", m, rng)
+    clock = Anytime("perseus", stop, precision=SEARCH_PRECISION, max_iterations=5000)
+    precision = clock.precision
     dyn = Dynamics(m)
     n = n_beliefs if n_beliefs is not None else int(min(1000, max(100, 2e6 // m.n_states)))
     cap = max_beliefs if max_beliefs is not None else 5 * n
-    blind = bounds.blind_policy(m, precision=precision, time_limit_s=clock.remaining())
-    upper = bounds.fast_informed_bound(m, precision=precision, time_limit_s=clock.remaining()).value(m.initial)
+    blind = bounds.blind_policy(m, clock.part())
+    upper = bounds.fast_informed_bound(m, clock.part()).value(m.initial)
     B = _unique(np.vstack([m.initial[None, :], explore(m, n - 1, rng)]))
     low = Lower(blind.vectors, blind.actions, max(store_size(m.n_states), 2 * cap), m.n_observations)
     tol = precision * (1.0 - m.discount) / m.discount if m.discount > 0 else math.inf
     iteration, backups, interrupted = 0, 0, False
     try:
-        while iteration < max_iterations and not clock.expired():
+        while not clock.done(iteration):
             gain, done = stage(dyn, B, low, rng, batch)
             iteration += 1
             backups += done

@@ -29,8 +29,9 @@ strictly the maximum) and is not pointwise dominated; pruned vectors that a kept
 stay in the policy (:class:`layers.pomdp.hsvi.Lower`). Batched lower-bound sweeps over the
 stored beliefs (as in :mod:`layers.pomdp.hsvi`) take up to ``sweep_share`` of the time.
 
-Stopping: U(b_0) − L(b_0) < ``precision``, the time limit, Ctrl-C (the policy so far, with
-``meta["interrupted"] = True``) or ``max_iterations`` sampled paths (default 100,000).
+Stopping: U(b_0) − L(b_0) < ``precision`` (default 1e-3), the time limit, Ctrl-C (the policy so
+far, with ``meta["interrupted"] = True``) or ``max_iterations`` sampled paths (default 100,000):
+the :class:`~layers.pomdp.anytime.Stop` given to ``solve``.
 """
 
 from __future__ import annotations
@@ -40,7 +41,8 @@ import math
 
 import numpy as np
 
-from layers.pomdp.backup import Anytime, Solution
+from layers.pomdp.anytime import Anytime, Stop
+from layers.pomdp.backup import Solution
 from layers.pomdp.hsvi import Search, run
 from layers.pomdp.model import Pomdp
 
@@ -79,10 +81,10 @@ class Bins:
 class Sarsop(Search):
     """The search state of :class:`layers.pomdp.hsvi.Search` with SARSOP's sampling and pruning."""
 
-    def __init__(self, m: Pomdp, clock: Anytime, precision: float, *, rng: np.random.Generator, bins: int = 5,
+    def __init__(self, m: Pomdp, clock: Anytime, *, rng: np.random.Generator, bins: int = 5,
                  delta: float = 0.0, sweep_share: float = 0.4, upper_share: float = 0.1, sweep_size: int = 512,
                  relative_target: float = 0.0, rollouts: int = 0) -> None:
-        super().__init__(m, clock, precision, rng=rng, sweep_share=sweep_share, upper_share=upper_share,
+        super().__init__(m, clock, rng=rng, sweep_share=sweep_share, upper_share=upper_share,
                          sweep_size=sweep_size, relative_target=relative_target, rollouts=rollouts)
         self.bins = Bins(self.upper.F, m.n_states, bins)
         self.delta = delta
@@ -130,18 +132,8 @@ class Sarsop(Search):
         self.lower.prune(B, self.delta)
 
 
-def solve(
-    m: Pomdp,
-    *,
-    time_limit_s: float | None = None,
-    precision: float = 1e-3,
-    rng: np.random.Generator,
-    progress=None,
-    max_iterations: int = 100_000,
-    **options,
-) -> Solution:
-    """SARSOP on ``m`` (dense or sparse); see the module doc. ``options``: ``bins``, ``delta``
+def solve(m: Pomdp, stop: Stop = Stop(), *, rng: np.random.Generator, **options) -> Solution:
+    """SARSOP on ``m`` (dense or sparse) until ``stop``; see the module doc. ``options``: ``bins``, ``delta``
     and those of :class:`layers.pomdp.hsvi.Search` (``sweep_share``, ``upper_share``, ...).
     ``rng`` draws the sweeps' pool beliefs (the sampled paths are deterministic)."""
-    return run("sarsop", m, Sarsop, time_limit_s=time_limit_s, precision=precision, rng=rng, progress=progress,
-               max_iterations=max_iterations, **options)
+    return run("sarsop", m, Sarsop, stop, rng=rng, **options)

@@ -13,47 +13,32 @@ gives its time); ``Limits(compact=False)`` keeps every vector.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable, TypedDict
+from dataclasses import dataclass, replace
+from typing import Callable
 
 import numpy as np
 
 from layers.pomdp import bounds, exact, hsvi, hybrid, mdp, pbvi, perseus, pruning, sarsop
+from layers.pomdp.anytime import BOUND_PRECISION, SEARCH_PRECISION, Stop
 from layers.pomdp.model import ModelError, Pomdp
 from layers.suggest import suggest
 from layers.pomdp.policy import AlphaPolicy
 
-Progress = Callable[..., None]
-"""Called as progress(iteration, gap_or_residual, elapsed_s, **extra): extra may give lower,
-upper, vectors and beliefs."""
-
-
-class IterationLimits(TypedDict, total=False):
-    """The keyword arguments that :meth:`Limits.kwargs` gives the value-iteration solvers."""
-
-    precision: float
-    time_limit_s: float | None
-    max_iter: int | None
-    progress: Progress | None
-
-
 @dataclass(frozen=True)
 class Limits:
-    """When to stop: a time limit, a precision, and a horizon (required when the discount is 1)."""
+    """How a solver of the registry runs: when it stops (a precision it leaves None is the
+    solver's own default), a horizon (required when the discount is 1), the seed of its
+    random draws, and whether its policy is compacted (module doc)."""
 
-    time_limit_s: float | None = None
-    precision: float = 1e-6
+    stop: Stop = Stop()
     horizon: int | None = None
-    progress: Progress | None = None
     seed: int = 0
     compact: bool = True
 
-    def kwargs(self, with_progress: bool = True) -> IterationLimits:
-        """Keyword arguments of the value-iteration solvers (mdp, qmdp, fib, blind)."""
-        out = IterationLimits(precision=self.precision, time_limit_s=self.time_limit_s, max_iter=self.horizon)
-        if with_progress:
-            out["progress"] = self.progress
-        return out
+    def steps(self) -> Stop:
+        """The stop of the value-iteration solvers (mdp, qmdp, fib, blind): the horizon is their
+        iteration count."""
+        return self.stop if self.horizon is None else replace(self.stop, max_iterations=self.horizon)
 
 
 @dataclass(frozen=True)
@@ -74,7 +59,7 @@ def _bounded(m: Pomdp, p: AlphaPolicy, other: AlphaPolicy | None = None) -> Solv
 
 def _blind_lower(m: Pomdp, lim: Limits) -> AlphaPolicy:
     """Blind policies, run beside the upper-bound solvers so that they report a lower bound too."""
-    return bounds.blind_policy(m, **lim.kwargs(with_progress=False))
+    return bounds.blind_policy(m, replace(lim.steps(), progress=None))
 
 
 def _infinite(m: Pomdp, lim: Limits, solver: str) -> None:
@@ -88,29 +73,28 @@ def _infinite(m: Pomdp, lim: Limits, solver: str) -> None:
 
 def _qmdp(m: Pomdp, lim: Limits) -> Solved:
     _infinite(m, lim, "qmdp")
-    return _bounded(m, mdp.qmdp(m, **lim.kwargs()), _blind_lower(m, lim))
+    return _bounded(m, mdp.qmdp(m, lim.steps()), _blind_lower(m, lim))
 
 
 def _mdp(m: Pomdp, lim: Limits) -> Solved:
     _infinite(m, lim, "mdp")
-    s = _bounded(m, mdp.qmdp(m, **lim.kwargs()), _blind_lower(m, lim))
+    s = _bounded(m, mdp.qmdp(m, lim.steps()), _blind_lower(m, lim))
     meta = {**s.policy.meta, "solver": "mdp", "execution": "most-likely-state"}
     return Solved(AlphaPolicy(s.policy.vectors, s.policy.actions, meta), s.lower, s.upper)
 
 
 def _fib(m: Pomdp, lim: Limits) -> Solved:
     _infinite(m, lim, "fib")
-    return _bounded(m, bounds.fast_informed_bound(m, **lim.kwargs()), _blind_lower(m, lim))
+    return _bounded(m, bounds.fast_informed_bound(m, lim.steps()), _blind_lower(m, lim))
 
 
 def _blind(m: Pomdp, lim: Limits) -> Solved:
     _infinite(m, lim, "blind")
-    return _bounded(m, bounds.blind_policy(m, **lim.kwargs()))
+    return _bounded(m, bounds.blind_policy(m, lim.steps()))
 
 
 def _exact(m: Pomdp, lim: Limits) -> Solved:
-    s = exact.solve(m, time_limit_s=lim.time_limit_s, precision=lim.precision, horizon=lim.horizon,
-                    progress=lim.progress)
+    s = exact.solve(m, lim.stop, horizon=lim.horizon)
     return Solved(s.policy, s.lower, s.upper)
 
 
@@ -121,8 +105,7 @@ def _point_based(module):
         if lim.horizon is not None:
             raise ModelError(f"--horizon: solver '{module.__name__.rsplit('.', 1)[-1]}' solves the discounted "
                              "infinite-horizon problem; use --solver exact for an H-step value")
-        s = module.solve(m, time_limit_s=lim.time_limit_s, precision=lim.precision,
-                         rng=np.random.default_rng(lim.seed), progress=lim.progress)
+        s = module.solve(m, lim.stop, rng=np.random.default_rng(lim.seed))
         return Solved(s.policy, s.lower, s.upper)
 
     return run
@@ -150,8 +133,9 @@ DEFAULT = "hybrid"
 
 
 def default_precision(solver: str) -> float:
-    """1e-6 for the value-iteration bounds (cheap to converge); 1e-3 for the search-based solvers."""
-    return 1e-6 if solver in VALUE_ITERATION else 1e-3
+    """The precision ``layers solve`` and the hierarchy give a solver: 1e-6 for the value-iteration
+    bounds (cheap to converge); 1e-3 for the search-based solvers (exact included)."""
+    return BOUND_PRECISION if solver in VALUE_ITERATION else SEARCH_PRECISION
 
 
 def solve(m: Pomdp, solver: str, lim: Limits) -> Solved:

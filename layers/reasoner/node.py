@@ -147,7 +147,7 @@ class Improver:
             limit = self.first_limit_s
             for _ in range(self.rounds):
                 limit *= 2
-                solved = self._solve(self.model, self.solver, solvers.Limits(time_limit_s=limit))
+                solved = self._solve(self.model, self.solver, policy_store.limits(limit))
                 self.rounds_done += 1
                 if self._stop.is_set():
                     return

@@ -33,6 +33,7 @@ from typing import Callable, Mapping
 
 from layers.errors import PartsError
 from layers.pomdp import hpomdp, policy_file, solvers
+from layers.pomdp.anytime import Stop
 from layers.pomdp.hpomdp import HierarchicalPolicy, with_meta
 from layers.pomdp.model import Pomdp, fingerprint
 from layers.pomdp.policy import AlphaPolicy
@@ -50,6 +51,15 @@ solver is the first registered one, else ``fib``."""
 
 SOURCES = ("file", "cache", "kb", "solved")
 """Where a policy came from (the reasoner adds "improved" for one swapped in by --improve)."""
+
+PRECISION = 1e-6
+"""The precision the reasoner solves to, whatever the solver: its time limit is what stops a
+point-based solver (the precision the registry's limits gave by default before they took a Stop)."""
+
+
+def limits(time_limit_s: float | None) -> solvers.Limits:
+    """The limits of the reasoner's solves: :data:`PRECISION` within ``time_limit_s``."""
+    return solvers.Limits(Stop(time_limit_s, PRECISION))
 
 
 class PolicyMismatch(PartsError):
@@ -170,7 +180,7 @@ def load_or_solve(model: Pomdp, *, solver: str, time_limit_s: float | None, cach
         return Loaded(p, source, Path(path), str(p.meta.get("solver", solver)), fp)
     log.info("solving model '%s' with %s for at most %s s", model.name, solver,
              "unlimited" if time_limit_s is None else f"{time_limit_s:g}")
-    solved = solve(model, solver, solvers.Limits(time_limit_s=time_limit_s))
+    solved = solve(model, solver, limits(time_limit_s))
     meta = {**solved.policy.meta, "lower": solved.lower, "upper": solved.upper, "fingerprint": fp}
     meta.setdefault("solver", solver)
     policy = _with_meta(solved.policy, meta)
@@ -199,7 +209,7 @@ def hierarchical_solve(root: str | os.PathLike) -> Callable[[Pomdp, str, solvers
                              "(add one: hierarchy.toml)")
 
     def solve(model: Pomdp, _solver: str, limits: solvers.Limits) -> solvers.Solved:
-        p = hpomdp.solve(model, hierarchy, hpomdp.Settings(time_limit_s=limits.time_limit_s))
+        p = hpomdp.solve(model, hierarchy, hpomdp.Settings(stop=Stop(limits.stop.time_limit_s)))
         return solvers.Solved(p, None, None)  # type: ignore[arg-type]  # Solved.policy is typed flat (pomdp/solvers.py)
 
     return solve
@@ -211,7 +221,7 @@ def ship(root: str | os.PathLike, solver: str, time_limit_s: float | None) -> Lo
     from layers import kb
 
     model, _ = kb.compile_model(kb.load(Path(root)))
-    solved = solvers.solve(model, solver, solvers.Limits(time_limit_s=time_limit_s))
+    solved = solvers.solve(model, solver, limits(time_limit_s))
     meta = {**solved.policy.meta, "lower": solved.lower, "upper": solved.upper}
     policy = AlphaPolicy(solved.policy.vectors, solved.policy.actions, meta)
     path = save(policy, Path(root) / "policy.npz", model, solver)

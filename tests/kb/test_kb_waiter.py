@@ -15,6 +15,7 @@ import pytest
 from tests.kb.kbfixtures import waiter_dir  # noqa: F401 (fixtures)
 from layers.kb import compile_model, load
 from layers.pomdp import cassandra, mdp
+from layers.pomdp.anytime import Stop
 from layers.pomdp.belief import observation_probability, update
 
 INFO = {"ask_want_cup", "ask_where", "verify_a", "verify_b", "monitor_activity"}
@@ -37,7 +38,7 @@ def shipped(waiter_dir):
 
 @pytest.fixture(scope="module")
 def Q(waiter):
-    return mdp.value_iteration(waiter[1], precision=1e-8).Q
+    return mdp.value_iteration(waiter[1], Stop(precision=1e-8)).Q
 
 
 def test_sizes(waiter):

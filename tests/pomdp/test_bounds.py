@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from tests.conftest import tiger_model
 from layers.pomdp import cassandra
+from layers.pomdp.anytime import Stop
 from layers.pomdp.bounds import blind_policy, fast_informed_bound, fib_backup
 from layers.pomdp.mdp import qmdp
 from layers.pomdp.model import Pomdp
@@ -36,7 +37,7 @@ GRID = np.stack([np.linspace(0, 1, 101), 1 - np.linspace(0, 1, 101)], axis=1)
 
 
 def test_tiger_fib_by_hand():
-    p = fast_informed_bound(tiger_model(), precision=1e-9)
+    p = fast_informed_bound(tiger_model(), Stop(precision=1e-9))
     np.testing.assert_allclose(p.vectors, FIB_TIGER, atol=1e-6)
     assert np.all(p.vectors >= FIB_TIGER - 1e-12)  # started from QMDP above it, it stays above
     np.testing.assert_array_equal(p.actions, [0, 1, 2])
@@ -45,7 +46,7 @@ def test_tiger_fib_by_hand():
 
 
 def test_tiger_blind_by_hand():
-    p = blind_policy(tiger_model(), precision=1e-9)
+    p = blind_policy(tiger_model(), Stop(precision=1e-9))
     np.testing.assert_allclose(p.vectors, BLIND_TIGER, atol=1e-6)
     assert np.all(p.vectors <= BLIND_TIGER + 1e-12)  # started below, it stays below
     assert p.meta["solver"] == "blind" and p.meta["bound"] == "lower" and p.meta["converged"]
@@ -66,14 +67,15 @@ def test_one_state_is_exact():
         states=("only",), actions=("a", "b"), observations=("x", "y"), T=np.ones((2, 1, 1)),
         Z=np.full((2, 1, 2), 0.5), R=np.array([[3.0], [-1.0]]), discount=0.8, initial=np.ones(1),
     )
-    for p in (qmdp(m, precision=1e-9), fast_informed_bound(m, precision=1e-9), blind_policy(m, precision=1e-9)):
+    for p in (qmdp(m, Stop(precision=1e-9)), fast_informed_bound(m, Stop(precision=1e-9)),
+              blind_policy(m, Stop(precision=1e-9))):
         assert p.value(np.ones(1)) == pytest.approx(15.0, abs=1e-9)
 
 
 def test_dense_and_sparse_agree():
     for m in (tiger_model(), random_model(11, 7, 3, 3, 0.9)):
         for solve in (fast_informed_bound, blind_policy):
-            d, s = solve(m, precision=1e-9), solve(m.to_sparse(), precision=1e-9)
+            d, s = solve(m, Stop(precision=1e-9)), solve(m.to_sparse(), Stop(precision=1e-9))
             np.testing.assert_allclose(s.vectors, d.vectors, rtol=0, atol=1e-10)
             assert s.meta["iterations"] == d.meta["iterations"]
 
@@ -88,8 +90,8 @@ def test_fib_blocks_give_the_same_backup(monkeypatch):
 
 def test_early_stops_keep_the_bounds_valid():
     m = tiger_model()
-    f = fast_informed_bound(m, time_limit_s=0.0)
-    b = blind_policy(m, max_iter=5)
+    f = fast_informed_bound(m, Stop(time_limit_s=0.0))
+    b = blind_policy(m, Stop(max_iterations=5))
     assert not f.meta["converged"] and not b.meta["converged"] and b.meta["iterations"] == 5
     assert np.all(f.vectors >= FIB_TIGER - 1e-9) and np.all(b.vectors <= BLIND_TIGER + 1e-9)
     assert f.value(m.initial) >= TIGER_OPTIMUM >= b.value(m.initial)
@@ -97,30 +99,23 @@ def test_early_stops_keep_the_bounds_valid():
 
 def test_fib_progress_continues_the_qmdp_count():
     seen: list[int] = []
-    p = fast_informed_bound(tiger_model(), precision=1e-3, progress=lambda k, r, t: seen.append(k))
+    p = fast_informed_bound(tiger_model(), Stop(precision=1e-3, progress=lambda k, r, t: seen.append(k)))
     assert seen == list(range(1, p.meta["qmdp_iterations"] + p.meta["iterations"] + 1))
 
 
 def test_undiscounted_needs_a_horizon_and_gives_k_step_bounds():
     m = tiger_model(1.0)
-    with pytest.raises(ValueError, match=r"fast_informed_bound: model 'tiger' has discount 1.*expected max_iter"):
+    with pytest.raises(ValueError, match=r"fast_informed_bound: model 'tiger' has discount 1.*expected max_iterations"):
         fast_informed_bound(m)
-    with pytest.raises(ValueError, match=r"blind_policy: model 'tiger' has discount 1.*expected max_iter"):
+    with pytest.raises(ValueError, match=r"blind_policy: model 'tiger' has discount 1.*expected max_iterations"):
         blind_policy(m)
     # two steps from 0. FIB: listen -1 + max_a' R[a'](s) = 9; open R + max_a' mean R[a'] = R - 1.
     # Blind: listen -2; open-left R + mean R[open-left] = R - 45.
-    f = fast_informed_bound(m, max_iter=2)
+    f = fast_informed_bound(m, Stop(max_iterations=2))
     np.testing.assert_allclose(f.vectors, [[9, 9], [-101, 9], [9, -101]])
-    b = blind_policy(m, max_iter=2)
+    b = blind_policy(m, Stop(max_iterations=2))
     np.testing.assert_allclose(b.vectors, [[-2, -2], [-145, -35], [-35, -145]])
     assert f.meta["bound"] == b.meta["bound"] == "none" and f.meta["horizon"] == b.meta["horizon"] == 2
-
-
-def test_bad_limits_are_refused():
-    with pytest.raises(ValueError, match=r"fast_informed_bound: precision -1, expected a finite number > 0"):
-        fast_informed_bound(tiger_model(), precision=-1)
-    with pytest.raises(ValueError, match=r"blind_policy: max_iter 0, expected an integer >= 1 or None"):
-        blind_policy(chain(0.9), max_iter=0)
 
 
 def lookahead(m: Pomdp, B: np.ndarray, depth: int) -> np.ndarray:
@@ -147,7 +142,7 @@ def test_bounds_bracket_the_optimum_on_random_models(seed, nS, nA, nO, discount)
     # V* lies within the depth-d lookahead value plus γ^d R_min / (1-γ) and plus γ^d R_max / (1-γ).
     m = random_model(seed, nS, nA, nO, discount)
     B = np.random.default_rng(seed).dirichlet(np.ones(nS), size=8)
-    q, f, b = (solve(m, precision=1e-9) for solve in (qmdp, fast_informed_bound, blind_policy))
+    q, f, b = (solve(m, Stop(precision=1e-9)) for solve in (qmdp, fast_informed_bound, blind_policy))
     vq, vf, vb = q.values(B), f.values(B), b.values(B)
     assert np.all(vq >= vf - 1e-9) and np.all(vf >= vb - 1e-9)
     depth = 5

@@ -11,6 +11,7 @@ from hypothesis import strategies as st
 
 from tests.conftest import tiger_model
 from layers.pomdp import cassandra, exact, policy_file
+from layers.pomdp.anytime import Stop
 from layers.pomdp.bounds import blind_policy, fast_informed_bound
 from tests.pomdp.test_mdp import random_model
 
@@ -60,7 +61,7 @@ def test_tiger_horizon_two_by_hand():
 
 def test_tiger_95_converges_to_the_published_value():
     steps = []
-    sol = exact.solve(tiger_model(), precision=1e-2, progress=lambda i, r, t, vectors: steps.append((i, vectors)))
+    sol = exact.solve(tiger_model(), Stop(precision=1e-2, progress=lambda i, r, t, vectors: steps.append((i, vectors))))
     assert sol.policy.meta["converged"] and not sol.policy.meta["timed_out"]
     assert abs(sol.lower - TIGER_LB) < 1e-2
     assert sol.lower <= TIGER_UB + 1e-9 and sol.upper >= TIGER_LB - 1e-9
@@ -151,7 +152,7 @@ def horizon_bracket(m, H: int) -> tuple[float, float]:
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_infinite_horizon_bounds_hold_on_random_models(seed):
     m = random_model(seed, 3, 2, 2, 0.5)
-    sol = exact.solve(m, precision=1e-4)
+    sol = exact.solve(m, Stop(precision=1e-4))
     assert sol.policy.meta["converged"] and 0 <= sol.upper - sol.lower < 1e-4
     # above the blind policies, below the fast informed bound, and inside the finite-horizon bracket
     assert sol.lower >= blind_policy(m).value(m.initial) - 1e-6
@@ -165,7 +166,7 @@ def test_interrupt_returns_the_last_completed_iteration(monkeypatch):
         if i == 5:
             raise KeyboardInterrupt
 
-    sol = exact.solve(tiger_model(), precision=1e-6, progress=stop)
+    sol = exact.solve(tiger_model(), Stop(precision=1e-6, progress=stop))
     assert sol.policy.meta["interrupted"] and sol.policy.meta["iterations"] == 5
     assert not sol.policy.meta["converged"]
     assert sol.lower <= TIGER_UB and sol.upper >= TIGER_LB
@@ -180,14 +181,14 @@ def test_interrupt_returns_the_last_completed_iteration(monkeypatch):
         return real(P, W)
 
     monkeypatch.setattr(exact, "advantages", flaky)
-    sol = exact.solve(tiger_model(), precision=1e-6)
+    sol = exact.solve(tiger_model(), Stop(precision=1e-6))
     assert sol.policy.meta["interrupted"] and sol.policy.meta["iterations"] >= 1
     assert sol.lower == pytest.approx(sol.policy.value(UNIFORM))
     assert sol.lower <= TIGER_UB and sol.upper >= TIGER_LB
 
 
 def test_time_limit_zero_returns_the_blind_start():
-    sol = exact.solve(tiger_model(), time_limit_s=0.0)
+    sol = exact.solve(tiger_model(), Stop(time_limit_s=0.0))
     assert sol.policy.meta["timed_out"] and sol.policy.meta["iterations"] == 0
     assert sol.lower == pytest.approx(-20.0, abs=1e-5)  # always listen: -1 / (1 - 0.95)
     assert TIGER_UB <= sol.upper <= fast_informed_bound(tiger_model()).value(UNIFORM) + 1e-5
@@ -202,17 +203,9 @@ def test_dense_and_sparse_agree(tmp_path):
     assert policy_file.load(tmp_path / "p.npz").meta["solver"] == "exact"
 
 
-@pytest.mark.parametrize(
-    ("kwargs", "match"),
-    [
-        ({"precision": 0.0}, r"exact: precision 0.0, expected a finite number > 0"),
-        ({"horizon": 0}, r"exact: horizon 0, expected an integer >= 1 or None"),
-        ({"time_limit_s": -1}, r"exact: time_limit_s -1, expected a number >= 0 or None"),
-    ],
-)
-def test_bad_limits(kwargs, match):
-    with pytest.raises(ValueError, match=match):
-        exact.solve(tiger_model(), **kwargs)
+def test_a_bad_horizon_is_refused():  # (a bad precision or time limit: test_anytime, where a Stop is made)
+    with pytest.raises(ValueError, match=r"exact: horizon 0, expected an integer >= 1 or None"):
+        exact.solve(tiger_model(), horizon=0)
 
 
 def test_undiscounted_needs_a_horizon():
@@ -224,7 +217,7 @@ def test_undiscounted_needs_a_horizon():
 # -- the shared benchmark files (pomdp-benchmarks/REFERENCE.md: SARSOP's converged bounds) ---------
 def test_cheese_95_converges(benchmarks):
     m = cassandra.read(benchmarks / "cheese.95.POMDP")
-    sol = exact.solve(m, precision=1e-2)
+    sol = exact.solve(m, Stop(precision=1e-2))
     assert sol.policy.meta["converged"]
     assert abs(sol.lower - 3.48525) < 1e-2
     assert sol.lower <= 3.48624 + 1e-9 and sol.upper >= 3.48525 - 1e-9
@@ -249,7 +242,7 @@ def test_benchmarks_to_a_horizon(benchmarks, name, depth, sarsop_lb, sarsop_ub):
 def test_benchmarks_stopped_early_keep_honest_bounds(benchmarks, name):
     # whatever the machine's speed, a stopped run's bounds bracket SARSOP's converged value
     m = cassandra.read(benchmarks / name)
-    sol = exact.solve(m, precision=1e-3, time_limit_s=1.0)
+    sol = exact.solve(m, Stop(precision=1e-3, time_limit_s=1.0))
     ref = {"shuttle.95.POMDP": (32.889, 32.8897), "4x3.95.POMDP": (1.88988, 1.89085)}[name]
     assert sol.lower <= ref[1] and sol.upper >= ref[0]
     assert sol.lower == pytest.approx(sol.policy.value(m.initial))

@@ -9,6 +9,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from layers.pomdp import hpomdp, solvers
+from layers.pomdp.anytime import Stop
 from layers.pomdp.hierarchy import HierarchyError, Task, build, flat
 from layers.pomdp.model import Pomdp
 from tests.conftest import tiger_model
@@ -71,7 +72,7 @@ def two_level() -> Pomdp:
 def test_eqs_5_to_7_by_hand():
     m = two_level()
     h = build([Task("root", ("c", "sub")), Task("sub", ("a", "b"))], m.actions)
-    p = hpomdp.solve(m, h, hpomdp.Settings(solver="exact", precision=1e-6))
+    p = hpomdp.solve(m, h, hpomdp.Settings(solver="exact", stop=Stop(precision=1e-6)))
     # the child's policy at the point beliefs: a at e_s0, b at e_s1
     np.testing.assert_array_equal(p.descend("sub", np.eye(2)), [0, 1])
     sub = hpomdp.subtask_model(m, h, "root", {"sub": p.local["sub"]})
@@ -98,7 +99,7 @@ def test_one_subtask_with_every_action_is_the_flat_policy(abstraction):
     for m, solver in ((tiger_model(), "fib"), (random_model(5, 4, 3, 2, 0.9), "qmdp"), (random_model(6, 3, 3, 2, 0.9), "pbvi")):
         h = flat(m.actions, solver=solver)
         h = build(list(h.tasks.values()), m.actions, abstraction=abstraction)
-        lim = solvers.Limits(None, solvers.default_precision(solver), None, None, 0)
+        lim = solvers.Limits(Stop(precision=solvers.default_precision(solver)), seed=0)
         ref = solvers.solve(m, solver, lim).policy
         hp = hpomdp.solve(m, h, hpomdp.Settings(solver=solver, start="initial"))
         B = np.random.default_rng(1).dirichlet(np.ones(m.n_states), 200)

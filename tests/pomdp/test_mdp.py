@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from tests.conftest import tiger_model
+from layers.pomdp.anytime import Stop
 from layers.pomdp.mdp import MostLikelyState, bellman, qmdp, value_iteration
 from layers.pomdp.model import ModelError, Pomdp
 
@@ -64,7 +65,7 @@ def test_tiger_mdp_values_by_hand():
     #   Q[listen, s]      = -1   + 0.95 * 200 = 189
     #   Q[open-correct]   = 10   + 0.95 * 200 = 200   (open-right when the tiger is left)
     #   Q[open-wrong]     = -100 + 0.95 * 200 = 90
-    sol = value_iteration(tiger_model(), precision=1e-9)
+    sol = value_iteration(tiger_model(), Stop(precision=1e-9))
     np.testing.assert_allclose(sol.V, [200.0, 200.0], atol=1e-6)
     np.testing.assert_allclose(sol.Q, [[189.0, 189.0], [90.0, 200.0], [200.0, 90.0]], atol=1e-6)
     assert sol.converged and sol.error_bound < 1e-9
@@ -72,7 +73,7 @@ def test_tiger_mdp_values_by_hand():
 
 def test_tiger_qmdp_at_uniform_belief_by_hand():
     # max_a sum_s b(s) Q[a, s] at b = (1/2, 1/2): max(189, (90 + 200)/2, (200 + 90)/2) = max(189, 145, 145)
-    p = qmdp(tiger_model(), precision=1e-9)
+    p = qmdp(tiger_model(), Stop(precision=1e-9))
     assert p.value(np.array([0.5, 0.5])) == pytest.approx(189.0, abs=1e-6)
     assert p.action(np.array([0.5, 0.5])) == LISTEN
     np.testing.assert_array_equal(p.actions, [0, 1, 2])
@@ -84,14 +85,14 @@ def test_chain_values_by_hand_within_precision():
     # V(start) = 0.9 V(goal);  V(goal) = 1 + 0.9 (V(goal) + V(start)) / 2 = 1 + 0.855 V(goal)
     # so V(goal) = 1 / 0.145 = 6.8966 and V(start) = 0.9 / 0.145 = 6.2069. The start
     # 1 / (1 - 0.9) = 10 is far off, so this takes many iterations; the error must be below precision.
-    sol = value_iteration(chain(0.9), precision=1e-7)
+    sol = value_iteration(chain(0.9), Stop(precision=1e-7))
     assert sol.iterations > 10 and sol.converged
     assert np.max(np.abs(sol.V - CHAIN_V)) < 1e-7
     assert np.all(sol.V >= CHAIN_V)  # started above V*, it stays above
 
 
 def test_early_stop_is_still_an_upper_bound():
-    sol = value_iteration(chain(0.9), max_iter=3)
+    sol = value_iteration(chain(0.9), Stop(max_iterations=3))
     assert sol.iterations == 3 and not sol.converged
     assert np.all(sol.V >= CHAIN_V) and sol.V[0] > CHAIN_V[0] + 1e-3
     # the Bellman image of an iterate is below it (monotone decrease from the start)
@@ -99,13 +100,13 @@ def test_early_stop_is_still_an_upper_bound():
 
 
 def test_time_limit_zero_stops_after_one_iteration():
-    sol = value_iteration(chain(0.9), time_limit_s=0.0)
+    sol = value_iteration(chain(0.9), Stop(time_limit_s=0.0))
     assert sol.iterations == 1 and not sol.converged
 
 
 def test_progress_reports_every_iteration():
     seen: list[tuple[int, float, float]] = []
-    sol = value_iteration(chain(0.9), precision=1e-3, progress=lambda k, r, t: seen.append((k, r, t)))
+    sol = value_iteration(chain(0.9), Stop(precision=1e-3, progress=lambda k, r, t: seen.append((k, r, t))))
     assert [k for k, _, _ in seen] == list(range(1, sol.iterations + 1))
     assert seen[-1][1] == pytest.approx(sol.residual)
     assert all(t >= 0 for _, _, t in seen)
@@ -113,16 +114,16 @@ def test_progress_reports_every_iteration():
 
 
 def test_undiscounted_needs_a_horizon_and_gives_k_step_values():
-    with pytest.raises(ValueError, match=r"value_iteration: model 'chain' has discount 1.*expected max_iter"):
+    with pytest.raises(ValueError, match=r"value_iteration: model 'chain' has discount 1.*expected max_iterations"):
         value_iteration(chain(1.0))
-    with pytest.raises(ValueError, match=r"qmdp: model 'chain' has discount 1.*expected max_iter"):
+    with pytest.raises(ValueError, match=r"qmdp: model 'chain' has discount 1.*expected max_iterations"):
         qmdp(chain(1.0))
     # k-step values from 0: V1 = (0, 1); V2 = (V1(goal), 1 + (1 + 0)/2) = (1, 1.5);
     # V3 = (1.5, 1 + (1.5 + 1)/2) = (1.5, 2.25)
-    sol = value_iteration(chain(1.0), max_iter=3)
+    sol = value_iteration(chain(1.0), Stop(max_iterations=3))
     np.testing.assert_allclose(sol.V, [1.5, 2.25])
     assert sol.iterations == 3 and sol.error_bound == np.inf and not sol.converged
-    p = qmdp(chain(1.0), max_iter=3)
+    p = qmdp(chain(1.0), Stop(max_iterations=3))
     assert p.meta["bound"] == "none" and p.meta["horizon"] == 3
 
 
@@ -132,25 +133,10 @@ def test_discount_zero_is_immediate_reward():
     assert sol.iterations == 1 and sol.converged
 
 
-@pytest.mark.parametrize(
-    ("kwargs", "message"),
-    [
-        ({"precision": 0.0}, r"value_iteration: precision 0.0, expected a finite number > 0"),
-        ({"precision": float("nan")}, r"precision nan, expected a finite number > 0"),
-        ({"max_iter": 0}, r"max_iter 0, expected an integer >= 1 or None"),
-        ({"max_iter": 2.5}, r"max_iter 2.5, expected an integer >= 1 or None"),
-        ({"time_limit_s": -1.0}, r"time_limit_s -1.0, expected a number >= 0 or None"),
-    ],
-)
-def test_bad_limits_are_refused(kwargs, message):
-    with pytest.raises(ValueError, match=message):
-        value_iteration(tiger_model(), **kwargs)
-
-
 def test_dense_and_sparse_agree():
     for m in (tiger_model(), random_model(3, 6, 3, 2, 0.9)):
-        d = value_iteration(m, precision=1e-9)
-        s = value_iteration(m.to_sparse(), precision=1e-9)
+        d = value_iteration(m, Stop(precision=1e-9))
+        s = value_iteration(m.to_sparse(), Stop(precision=1e-9))
         np.testing.assert_allclose(s.Q, d.Q, rtol=0, atol=1e-10)
         assert s.iterations == d.iterations
 
@@ -162,7 +148,7 @@ def test_dense_and_sparse_agree():
 )
 def test_value_iteration_matches_policy_iteration(seed, nS, nA, discount):
     m = random_model(seed, nS, nA, 2, discount)
-    sol = value_iteration(m, precision=1e-7)
+    sol = value_iteration(m, Stop(precision=1e-7))
     V = exact_mdp_value(m)
     assert sol.converged
     assert np.max(np.abs(sol.V - V)) < 1e-7
@@ -170,7 +156,7 @@ def test_value_iteration_matches_policy_iteration(seed, nS, nA, discount):
 
 
 def test_most_likely_state_by_hand():
-    Q = value_iteration(tiger_model(), precision=1e-9).Q
+    Q = value_iteration(tiger_model(), Stop(precision=1e-9)).Q
     p = MostLikelyState(Q)
     # most likely 'tiger-left' -> Q[:, left] = (189, 90, 200) -> open-right; and the mirror image
     assert p.action(np.array([0.9, 0.1])) == OPEN_RIGHT

@@ -3,6 +3,8 @@ published optima, bounds that bracket them, simulation, dense = sparse, Ctrl-C."
 
 from __future__ import annotations
 
+from dataclasses import fields
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -10,6 +12,7 @@ from hypothesis import strategies as st
 
 from tests.conftest import tiger_model
 from layers.pomdp import bounds, cassandra, hsvi, hybrid, pbvi, perseus, sarsop
+from layers.pomdp.anytime import Anytime, Stop
 from layers.pomdp.backup import Dynamics, backup, backup_one, dominated, used
 from layers.pomdp.model import ModelError
 from layers.pomdp.simulate import evaluate
@@ -21,9 +24,11 @@ TRIAL = ("hsvi", "sarsop", "hybrid")  # the solvers with a sawtooth upper bound
 
 
 def solve(name: str, m, **kw):
-    kw.setdefault("precision", 5e-3 if name in TRIAL else 1e-3)
-    kw.setdefault("time_limit_s", 60.0)
-    return SOLVERS[name].solve(m, rng=np.random.default_rng(0), **kw)
+    """``name`` on ``m`` at precision 5e-3 (the trial solvers) or 1e-3 for at most 60 s; the
+    fields of a Stop in ``kw`` override those, the rest are the solver's options."""
+    stop = {"precision": 5e-3 if name in TRIAL else 1e-3, "time_limit_s": 60.0}
+    stop.update({f.name: kw.pop(f.name) for f in fields(Stop) if f.name in kw})
+    return SOLVERS[name].solve(m, Stop(**stop), rng=np.random.default_rng(0), **kw)
 
 
 def brute_backup(m, B, Gamma):
@@ -74,7 +79,7 @@ def test_one_backup_of_the_blind_tiger_vectors_by_hand():
     # vector is listen: alpha_listen = -1 + 0.95 (-20) = -20. Opening right there earns 10, then
     # the state is reset to uniform, where listen (-20) is best: 10 + 0.95 (-20) = -9 > -20.
     m = tiger_model()
-    G = bounds.blind_policy(m, precision=1e-10).vectors
+    G = bounds.blind_policy(m, Stop(precision=1e-10)).vectors
     got = backup(Dynamics(m), np.array([[1.0, 0.0], [0.5, 0.5]]), G)
     np.testing.assert_allclose(got.values, [-9.0, -20.0], atol=1e-6)
     np.testing.assert_array_equal(got.actions, [2, 0])
@@ -124,7 +129,7 @@ def test_every_lower_bound_is_below_every_upper_bound(tiger_solutions):
     ups = [s.upper for s in tiger_solutions.values()]
     assert max(lows) <= min(ups)
     grid = np.stack([np.linspace(0, 1, 41), 1 - np.linspace(0, 1, 41)], axis=1)
-    search = hsvi.Search(tiger_model(), hsvi.Anytime("t", None, 1e-3, None), 1e-3, rng=np.random.default_rng(0))
+    search = hsvi.Search(tiger_model(), Anytime("t", Stop(), precision=1e-3), rng=np.random.default_rng(0))
     for _ in range(5):
         search.trial(1e-3)
     U = search.upper.values(grid)
@@ -167,14 +172,12 @@ def test_ctrl_c_returns_the_policy_so_far(name):
 
 
 @pytest.mark.parametrize("name", list(SOLVERS))
-def test_bad_limits_are_refused(name):
+def test_an_undiscounted_model_and_a_missing_generator_are_refused(name):
     m = tiger_model()
-    with pytest.raises(ValueError, match=f"{name}: precision 0, expected a finite number > 0"):
-        SOLVERS[name].solve(m, time_limit_s=1.0, precision=0, rng=np.random.default_rng(0))
-    with pytest.raises(ValueError, match=f"{name}: time_limit_s -1, expected a number >= 0"):
-        SOLVERS[name].solve(m, time_limit_s=-1, precision=1e-3, rng=np.random.default_rng(0))
     with pytest.raises(ModelError, match=f"{name}: model 'tiger' has discount 1; point-based solvers need"):
-        SOLVERS[name].solve(m.replace(discount=1.0), time_limit_s=1.0, precision=1e-3, rng=np.random.default_rng(0))
+        SOLVERS[name].solve(m.replace(discount=1.0), Stop(1.0), rng=np.random.default_rng(0))
+    with pytest.raises(ValueError, match=f"{name}: rng 0, expected a numpy.random.Generator"):
+        SOLVERS[name].solve(m, Stop(1.0), rng=0)
 
 
 @pytest.mark.parametrize("name", TRIAL)
@@ -184,7 +187,7 @@ def test_unknown_options_are_named_with_a_suggestion(name):
 
 
 def test_plain_hsvi2_without_sweeps_still_converges_on_tiger():
-    s = hsvi.solve(tiger_model(), precision=0.1, rng=np.random.default_rng(0), sweep_share=0, upper_share=0)
+    s = hsvi.solve(tiger_model(), Stop(precision=0.1), rng=np.random.default_rng(0), sweep_share=0, upper_share=0)
     assert s.upper - s.lower < 0.1 and TIGER - 0.1 < s.lower <= TIGER + 1e-3 <= s.upper + 1e-3
     assert s.policy.meta["sweeps"] == 0
 

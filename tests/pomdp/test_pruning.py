@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from tests.conftest import tiger_model
 from layers.pomdp import cassandra, pruning, sarsop, solvers
+from layers.pomdp.anytime import Stop
 from layers.pomdp.policy import AlphaPolicy
 from layers.pomdp.simulate import evaluate, walk
 
@@ -52,7 +53,7 @@ def test_dominance_pruning_changes_no_value_and_no_action_anywhere(seed, K, S):
 
 def test_compact_keeps_b0_and_the_actions_on_the_sampled_beliefs():
     m = tiger_model()
-    full = sarsop.solve(m, precision=1e-3, rng=np.random.default_rng(0)).policy
+    full = sarsop.solve(m, Stop(precision=1e-3), rng=np.random.default_rng(0)).policy
     small = pruning.compact(m, full, np.random.default_rng(4), runs=50, horizon=60)
     info = small.meta["compact"]
     assert info["from"] == len(full) > 100 and info["vectors"] == len(small) <= 10
@@ -71,7 +72,7 @@ def test_compact_keeps_b0_and_the_actions_on_the_sampled_beliefs():
 
 def test_a_compact_policy_runs_as_the_full_one(benchmarks):
     m = cassandra.read(benchmarks / "4x3.95.POMDP")
-    full = sarsop.solve(m, precision=1e-3, time_limit_s=2.0, rng=np.random.default_rng(0)).policy
+    full = sarsop.solve(m, Stop(2.0, 1e-3), rng=np.random.default_rng(0)).policy
     small = pruning.compact(m, full, np.random.default_rng(1))
     assert len(small) < len(full) / 5 and small.value(m.initial) == full.value(m.initial)
     # fresh runs (another seed): where the compact policy meets only beliefs on which it acts as
@@ -84,8 +85,8 @@ def test_a_compact_policy_runs_as_the_full_one(benchmarks):
 
 def test_solvers_write_compact_policies_with_their_own_value_as_the_lower_bound():
     m = tiger_model()
-    s = solvers.solve(m, "sarsop", solvers.Limits(precision=1e-3))
-    whole = solvers.solve(m, "sarsop", solvers.Limits(precision=1e-3, compact=False))
+    s = solvers.solve(m, "sarsop", solvers.Limits(Stop(precision=1e-3)))
+    whole = solvers.solve(m, "sarsop", solvers.Limits(Stop(precision=1e-3), compact=False))
     assert len(s.policy) <= 10 < 100 < len(whole.policy)
     assert s.lower == s.policy.value(m.initial) == s.policy.meta["lower"] and s.upper >= s.lower
     assert s.policy.meta["compact"]["from"] > 100 and "compact" not in whole.policy.meta

@@ -177,7 +177,7 @@ def test_improve_swaps_in_a_policy_guaranteed_better_and_caches_it(scenario, tmp
     limits = []
 
     def solve(m, solver, lim):
-        limits.append(lim.time_limit_s)
+        limits.append(lim.stop.time_limit_s)
         if solver == "qmdp" and not limits[:-1]:
             return solvers.solve(m, "qmdp", lim)  # the startup solve: an upper bound, no guarantee
         meta = {**blind.meta, "converged": len(limits) == 4}
