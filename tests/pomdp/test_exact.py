@@ -69,6 +69,9 @@ def test_tiger_95_converges_to_the_published_value():
     assert sol.policy.action(UNIFORM) == 0  # listen first
     assert [i for i, _ in steps] == list(range(1, sol.policy.meta["iterations"] + 1))
     assert steps[-1][1] == len(sol.policy)
+    # where it stopped before the limits became a Stop (1396b43, precision=1e-2 as a keyword)
+    assert sol.policy.meta["iterations"] == 163
+    assert (sol.lower, sol.upper) == pytest.approx((19.361793237966324, 19.371544374891396), abs=1e-12)
 
 
 def test_prune_keeps_the_useful_vectors_with_witnesses():
