@@ -72,7 +72,7 @@ def load_hierarchy(model_path: str, model, given: str | None):
     from layers import kb
 
     if given is not None:
-        return kb.load_hierarchy(given, model.actions)
+        return kb.load_hierarchy(given, model.actions, model.states)
     p = Path(model_path)
     if p.is_dir():
         h = kb.load(p).hierarchy
@@ -82,7 +82,7 @@ def load_hierarchy(model_path: str, model, given: str | None):
         return h
     beside = p.with_name(f"{p.stem}.hierarchy.toml")
     if beside.is_file():
-        return kb.load_hierarchy(beside, model.actions)
+        return kb.load_hierarchy(beside, model.actions, model.states)
     others = sorted(x.name for x in p.parent.glob(f"{p.stem}.*.toml"))
     raise CliError(f"{model_path}: --solver {HIERARCHICAL} needs an action hierarchy: give --hierarchy FILE or "
                    f"write {beside.name} beside the model" + (f" (found {', '.join(others)})" if others else ""))

@@ -190,7 +190,7 @@ def _load(directory: Path, d: Domain) -> tuple[Pomdp, list[Hierarchy]]:
     from layers.pomdp import cassandra
 
     m = cassandra.read(directory / d.model)
-    return m, [kb.load_hierarchy(directory / h, m.actions) for h in d.hierarchies]
+    return m, [kb.load_hierarchy(directory / h, m.actions, m.states) for h in d.hierarchies]
 
 
 def table(results: dict) -> list[str]:

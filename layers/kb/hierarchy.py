@@ -15,6 +15,9 @@ for ``NAME.pomdp``, read by :func:`layers.kb.loader.load_hierarchy`)::
     act = { children = ["produce", "repair"] }
     produce = { children = ["manufacture", "examine"], solver = "sarsop", precision = 1e-2 }
     repair = { children = ["replace_failed", "replace_both"], description = "..." }
+    # optional, below the root: the states where a task's job is done (names or * ? patterns),
+    # absorbing with reward 0 in its subtask (layers.pomdp.hierarchy, an extension of seed 000)
+    # e.g. get = { children = [...], done = ["ride_*", "delivered"] }
 
 A child is the name of another task or of a primitive action of the model. The checks and their
 messages are :func:`layers.pomdp.hierarchy.build`'s; here they gain the file, the line and the
@@ -33,7 +36,7 @@ from layers.kb.scenario import Where
 from layers.pomdp.hierarchy import Hierarchy, HierarchyError, Task, build
 
 TOP_KEYS = ("root", "solver", "precision", "abstraction", "description", "tasks")
-TASK_KEYS = ("children", "solver", "precision", "description")
+TASK_KEYS = ("children", "solver", "precision", "description", "done")
 
 
 def _keys(where: Where, table: dict, allowed: tuple[str, ...]) -> None:
@@ -54,8 +57,10 @@ def _precision(where: Where, value: object) -> float:
     return float(value)
 
 
-def parse(table: object, where: Where, actions: Sequence[str], solvers: Sequence[str]) -> Hierarchy:
-    """The hierarchy of a ``[hierarchy]`` table (at ``where``) over the model's ``actions``.
+def parse(table: object, where: Where, actions: Sequence[str], solvers: Sequence[str],
+          states: Sequence[str] | None = None) -> Hierarchy:
+    """The hierarchy of a ``[hierarchy]`` table (at ``where``) over the model's ``actions`` (and
+    ``states``, which ``done`` patterns are checked against when given).
 
     ``solvers`` are the names a ``solver`` may take. Raises :class:`~layers.kb.errors.KbError`.
     """
@@ -76,8 +81,12 @@ def parse(table: object, where: Where, actions: Sequence[str], solvers: Sequence
         children = spec.get("children")
         if not isinstance(children, list) or not all(isinstance(c, str) for c in children):
             raise at("tasks", name, "children").error("expected a list of names of actions and tasks")
+        done = spec.get("done", [])
+        if not isinstance(done, list) or not all(isinstance(d, str) and d for d in done):
+            raise at("tasks", name, "done").error(f"{done!r}, expected a list of state names or patterns "
+                                                  "(* and ?) where the task's job is done")
         tasks.append(Task(
-            name, tuple(children),
+            name, tuple(children), done=tuple(done),
             solver=_string(at("tasks", name, "solver"), spec["solver"], "a solver name") if "solver" in spec else None,
             precision=_precision(at("tasks", name, "precision"), spec["precision"]) if "precision" in spec else None,
             description=str(spec.get("description", "")),
@@ -92,6 +101,7 @@ def parse(table: object, where: Where, actions: Sequence[str], solvers: Sequence
             solver=_string(at("solver"), table["solver"], "a solver name") if "solver" in table else None,
             precision=_precision(at("precision"), table["precision"]) if "precision" in table else None,
             abstraction=abstraction, solvers=solvers, description=str(table.get("description", "")),
+            states=states,
         )
     except HierarchyError as exc:
         raise at(*exc.key).error(exc.problem) from None

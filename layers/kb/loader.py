@@ -177,7 +177,8 @@ def load(root: Path | str) -> Scenario:
     hierarchy = None
     if "hierarchy" in sections:
         value, path = sections["hierarchy"]
-        hierarchy = parse_hierarchy(value, Where(path, ("hierarchy",)), [a.name for a in actions], _solver_names())
+        hierarchy = parse_hierarchy(value, Where(path, ("hierarchy",)), [a.name for a in actions], _solver_names(),
+                                    [st.name for st in states])
     reserved: dict[str, Any] = {}
     for k, (v, p) in sections.items():
         if k not in KNOWN or k in RESERVED:
@@ -199,9 +200,10 @@ def _solver_names() -> tuple[str, ...]:
     return tuple(SOLVERS)
 
 
-def load_hierarchy(path: Path | str, actions: Sequence[str]) -> Hierarchy:
+def load_hierarchy(path: Path | str, actions: Sequence[str], states: Sequence[str] | None = None) -> Hierarchy:
     """Read a file holding one ``[hierarchy]`` table (:mod:`layers.kb.hierarchy`) for a model whose
-    primitive actions are ``actions`` (e.g. the hierarchy beside a Cassandra ``.POMDP`` file)."""
+    primitive actions are ``actions`` and states ``states`` (e.g. the hierarchy beside a Cassandra
+    ``.POMDP`` file)."""
     path = Path(path)
     if not path.is_file():
         raise KbError(path, None, "no such hierarchy file (expected a TOML file with a [hierarchy] table)")
@@ -211,7 +213,7 @@ def load_hierarchy(path: Path | str, actions: Sequence[str]) -> Hierarchy:
             raise KbError(path, (name,), f"unknown table '{name}'; a hierarchy file holds one [hierarchy] table")
     if "hierarchy" not in data:
         raise KbError(path, None, "no [hierarchy] table")
-    return parse_hierarchy(data["hierarchy"], Where(path, ("hierarchy",)), actions, _solver_names())
+    return parse_hierarchy(data["hierarchy"], Where(path, ("hierarchy",)), actions, _solver_names(), states)
 
 
 def _features(table: dict, w: Where) -> tuple[Feature, ...]:

@@ -14,6 +14,14 @@ Each task may name the solver (:mod:`layers.pomdp.solvers`) and precision of its
 hierarchy gives defaults for the others. ``abstraction`` says whether each subtask is solved on
 its minimised model (section 3.5, :mod:`layers.pomdp.abstraction`).
 
+A task below the root may name the states where its job is *done* (``done``: state names, or
+patterns with ``*`` and ``?``). An extension of ours beyond seed 000, whose subtasks have no
+end: its subtask P_i makes those states absorbing with reward 0 (termination in the manner of
+MAXQ, Dietterich 2000), so that once the passenger is aboard a Get subtask no longer pays for
+steps that its choices cannot change, and does not gather information it no longer needs
+(measured in ``benchmarks/hpomdp_loss.py``'s note and the README's H-POMDP section).
+The parent is unchanged: its abstract actions are parameterised from the full model (eqs. 5-7).
+
 Problems raise :class:`HierarchyError` with the key of the offending entry, e.g.
 ``[tasks.deliver.children.2] 'plce' is neither a task nor an action of the model; did you mean
 'place'?``; the kb loader prefixes the file, the line and ``hierarchy.``.
@@ -21,6 +29,7 @@ Problems raise :class:`HierarchyError` with the key of the offending entry, e.g.
 
 from __future__ import annotations
 
+import fnmatch
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -48,7 +57,8 @@ class HierarchyError(PartsError):
 class Task:
     """An abstract action and its children (names of tasks or primitive actions), in order.
 
-    ``solver`` and ``precision`` override the hierarchy's defaults for this subtask.
+    ``solver`` and ``precision`` override the hierarchy's defaults for this subtask; ``done``
+    names the states where its job is done (module doc).
     """
 
     name: str
@@ -56,6 +66,7 @@ class Task:
     solver: str | None = None
     precision: float | None = None
     description: str = ""
+    done: tuple[str, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -88,6 +99,10 @@ class Hierarchy:
     def precision_of(self, task: str, default: float) -> float:
         p = self.tasks[task].precision
         return p if p is not None else (self.precision if self.precision is not None else default)
+
+    def done_states(self, task: str, states: Sequence[str]) -> tuple[int, ...]:
+        """Indices of the ``states`` matched by ``task``'s ``done`` patterns (module doc)."""
+        return tuple(sorted({i for p in self.tasks[task].done for i in matching(p, states)}))
 
     def primitives(self, task: str) -> tuple[str, ...]:
         """The primitive actions anywhere below ``task``, in model order."""
@@ -135,14 +150,17 @@ def build(
     abstraction: bool = True,
     solvers: Sequence[str] | None = None,
     description: str = "",
+    states: Sequence[str] | None = None,
 ) -> Hierarchy:
     """Check the tasks against the model's ``actions`` and return the :class:`Hierarchy`.
 
     ``root`` defaults to the one task that no task lists as a child. ``solvers``, when given,
-    are the names a ``solver`` may take. Raises :class:`HierarchyError` naming the entry:
+    are the names a ``solver`` may take; ``states``, when given, the model's states, which every
+    ``done`` pattern must match. Raises :class:`HierarchyError` naming the entry:
     a task without children, a child named twice, a name that is neither a task nor an action
     (with the closest name), a task named like an action, a cycle, a task not under the root, a
-    primitive action under no task, an unknown solver, a precision that is not positive.
+    primitive action under no task, an unknown solver, a precision that is not positive, a
+    ``done`` on the root or a ``done`` pattern that matches no state.
     """
     actions = tuple(actions)
     by_name: dict[str, Task] = {}
@@ -164,6 +182,12 @@ def build(
     if precision is not None:
         _check_precision(("precision",), precision)
     root = _root(root, by_name)
+    if by_name[root].done:
+        raise HierarchyError(("tasks", root, "done"), f"the root '{root}' is never done: top-down execution "
+                                                      "starts from it at every step (3.4); name the states of a task below it")
+    if states is not None:
+        for t in tasks:
+            _check_done(t, tuple(states))
     order = _bottom_up(root, by_name)
     unreached = [t for t in by_name if t not in order]
     if unreached:
@@ -195,6 +219,18 @@ def _check_task(t: Task, tasks: Mapping[str, Task], actions: tuple[str, ...], na
         _check_solver((*key, "solver"), t.solver, solvers)
     if t.precision is not None:
         _check_precision((*key, "precision"), t.precision)
+
+
+def matching(pattern: str, states: Sequence[str]) -> tuple[int, ...]:
+    """Indices of the ``states`` that ``pattern`` (a name, or ``*`` and ``?`` wildcards) matches."""
+    return tuple(i for i, s in enumerate(states) if fnmatch.fnmatchcase(s, pattern))
+
+
+def _check_done(t: Task, states: tuple[str, ...]) -> None:
+    for i, p in enumerate(t.done):
+        if not matching(p, states):
+            raise HierarchyError(("tasks", t.name, "done", i),
+                                 f"'{p}' matches no state of the model{suggest(p, states)}")
 
 
 def _check_solver(key: Key, solver: str, solvers: Sequence[str] | None) -> None:

@@ -46,9 +46,10 @@ import numpy as np
 from layers.pomdp import solvers
 from layers.pomdp.abstraction import minimise
 from layers.pomdp.anytime import Stop
-from layers.pomdp.hierarchy import Hierarchy
+from layers.pomdp.hierarchy import Hierarchy, matching
 from layers.pomdp.model import ModelError, Pomdp, dense_stack
 from layers.pomdp.policy import AlphaPolicy
+from layers.suggest import suggest
 
 log = logging.getLogger(__name__)
 
@@ -174,7 +175,9 @@ class HierarchicalPolicy:
 # bottom-up solving (3.3) -------------------------------------------------------------------
 def subtask_model(m: Pomdp, h: Hierarchy, task: str, below: Mapping[str, LocalPolicy]) -> Pomdp:
     """The subtask of ``task``: its children as actions, abstract ones parameterised by eqs. 5-7
-    from the already solved policies ``below`` (which must hold every task under ``task``)."""
+    from the already solved policies ``below`` (which must hold every task under ``task``); the
+    states where the task is ``done`` absorbing with reward 0 (an extension, module doc of
+    :mod:`layers.pomdp.hierarchy`)."""
     children = h.tasks[task].children
     T, Z = dense_stack(m, "T"), dense_stack(m, "Z")
     states = np.arange(m.n_states)
@@ -190,8 +193,14 @@ def subtask_model(m: Pomdp, h: Hierarchy, task: str, below: Mapping[str, LocalPo
             Ts.append(T[a])
             Zs.append(Z[a])
             Rs.append(m.R[a])
-    return Pomdp(states=m.states, actions=children, observations=m.observations, T=np.stack(Ts),
-                 Z=np.stack(Zs), R=np.stack(Rs), discount=m.discount, initial=m.initial,
+    T_sub, R_sub = np.stack(Ts), np.stack(Rs)
+    done = list(h.done_states(task, m.states))
+    if done:
+        T_sub[:, done, :] = 0.0
+        T_sub[:, done, done] = 1.0
+        R_sub[:, done] = 0.0
+    return Pomdp(states=m.states, actions=children, observations=m.observations, T=T_sub,
+                 Z=np.stack(Zs), R=R_sub, discount=m.discount, initial=m.initial,
                  name=f"{m.name}/{task}")
 
 
@@ -247,6 +256,11 @@ def solve(m: Pomdp, h: Hierarchy, settings: Settings = Settings()) -> Hierarchic
     """
     if tuple(m.actions) != h.actions:
         raise ModelError(f"hierarchy: made for actions {list(h.actions)}, model '{m.name}' has {list(m.actions)}")
+    for t in h.tasks.values():
+        for p in t.done:
+            if not matching(p, m.states):
+                raise ModelError(f"hierarchy: task '{t.name}' is done in '{p}', which matches no state of model "
+                                 f"'{m.name}'{suggest(p, m.states)}")
     local: dict[str, LocalPolicy] = {}
     reports = []
     start_wall, start_cpu = time.perf_counter(), time.process_time()

@@ -29,10 +29,13 @@ def write(tmp_path: Path, text: str) -> Path:
     return path
 
 
+STATES = ("tiger-left", "tiger-right")
+
+
 def expect(tmp_path: Path, text: str, line_text: str, message: str) -> None:
     path = write(tmp_path, text)
     with pytest.raises(KbError) as info:
-        load_hierarchy(path, ACTIONS)
+        load_hierarchy(path, ACTIONS, STATES)
     line = next(i for i, ln in enumerate(path.read_text().splitlines(), 1) if line_text in ln)
     assert str(info.value).endswith(f"tiger.hierarchy.toml:{line}: {message}"), str(info.value)
 
@@ -71,6 +74,31 @@ def test_errors_by_message(tmp_path):
            "[hierarchy] table")
     with pytest.raises(KbError, match=r"no such hierarchy file"):
         load_hierarchy(tmp_path / "missing.toml", ACTIONS)
+
+
+def test_done_states_by_name_or_pattern(tmp_path):
+    done = GOOD.replace('solver = "qmdp" }', 'solver = "qmdp", done = ["tiger-*"] }')
+    h = load_hierarchy(write(tmp_path, done), ACTIONS, STATES)
+    assert h.tasks["open"].done == ("tiger-*",) and h.done_states("open", STATES) == (0, 1)
+    expect(tmp_path, done.replace('"tiger-*"', '"tiger-lft"'), "tiger-lft",
+           "[hierarchy.tasks.open.done.0] 'tiger-lft' matches no state of the model; did you mean 'tiger-left'?")
+    expect(tmp_path, done.replace('["tiger-*"]', '"tiger-left"'), "done",
+           "[hierarchy.tasks.open.done] 'tiger-left', expected a list of state names or patterns (* and ?) "
+           "where the task's job is done")
+    expect(tmp_path, done.replace('"open"] }', '"open"], done = ["tiger-left"] }'), "done = [\"tiger-left\"] }",
+           "[hierarchy.tasks.root.done] the root 'root' is never done: top-down execution starts from it at every "
+           "step (3.4); name the states of a task below it")
+
+
+def test_the_shipped_models_end_their_subtasks_where_the_job_is_done():
+    from layers.kb import find_model
+    from layers.pomdp import cassandra
+
+    models = find_model("taxi").parent
+    taxi = cassandra.read(models / "taxi.pomdp")
+    h = load_hierarchy(models / "taxi.hierarchy.toml", taxi.actions, taxi.states)
+    assert [taxi.states[i] for i in h.done_states("put", taxi.states)] == ["delivered", "stranded"]
+    assert len(h.done_states("get", taxi.states)) == 8 and h.done_states("root", taxi.states) == ()
 
 
 def test_the_waiter_has_a_hierarchy_along_its_programs():

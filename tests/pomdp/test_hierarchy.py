@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from layers.pomdp import hpomdp, solvers
 from layers.pomdp.anytime import Stop
 from layers.pomdp.hierarchy import HierarchyError, Task, build, flat
-from layers.pomdp.model import Pomdp
+from layers.pomdp.model import ModelError, Pomdp
 from tests.conftest import tiger_model
 from tests.pomdp.test_mdp import random_model
 
@@ -92,6 +92,39 @@ def test_eqs_5_to_7_by_hand():
     reports = p.meta["subtasks"]
     assert [r["task"] for r in reports] == ["sub", "root"]
     assert all({"states", "reduced_states", "observations", "reduced_observations"} <= set(r) for r in reports)
+
+
+def test_a_done_state_is_absorbing_and_free_in_its_subtask_only():
+    m = two_level()
+    h = build([Task("root", ("c", "sub")), Task("sub", ("a", "b"), done=("s1",))], m.actions, states=m.states)
+    assert h.done_states("sub", m.states) == (1,) and h.done_states("root", m.states) == ()
+    sub = hpomdp.subtask_model(m, h, "sub", {})
+    # in the subtask, s1 is absorbing with reward 0 under every action; s0 keeps the model's rows
+    np.testing.assert_array_equal(sub.T[:, 1], [[0.0, 1.0], [0.0, 1.0]])
+    np.testing.assert_array_equal(sub.R[:, 1], [0.0, 0.0])
+    np.testing.assert_array_equal(sub.T[:, 0], m.T[:2, 0])
+    np.testing.assert_array_equal(sub.R[:, 0], m.R[:2, 0])
+    np.testing.assert_array_equal(sub.Z, m.Z[:2])
+    # the parent's abstract action is parameterised from the full model (eqs. 5-7), done or not
+    p = hpomdp.solve(m, h, hpomdp.Settings(solver="exact", stop=Stop(precision=1e-6)))
+    pi = p.descend("sub", np.eye(2))
+    root = hpomdp.subtask_model(m, h, "root", {"sub": p.local["sub"]})
+    np.testing.assert_array_equal(root.T[1], m.T[pi, [0, 1], :])
+    np.testing.assert_array_equal(root.R[1], m.R[pi, [0, 1]])
+    assert m.T[1, 1, 1] == 0.4  # the model itself is untouched
+
+
+def test_done_is_checked_against_the_states():
+    tasks = [Task("root", ("c", "sub")), Task("sub", ("a", "b"), done=("s?", "s1_done"))]
+    with pytest.raises(HierarchyError, match=r"^\[tasks\.sub\.done\.1\] 's1_done' matches no state of the model; "
+                                             r"did you mean 's1_dne'\?"):
+        build(tasks, ("a", "b", "c"), states=("s0", "s1_dne"))
+    with pytest.raises(HierarchyError, match=r"^\[tasks\.root\.done\] the root 'root' is never done"):
+        build([Task("root", ("a", "b", "c"), done=("s0",))], ("a", "b", "c"))
+    h = build(tasks, ("a", "b", "c"))   # without states the patterns are checked when solved
+    m = two_level()
+    with pytest.raises(ModelError, match="task 'sub' is done in 's1_done', which matches no state of model 'two'"):
+        hpomdp.solve(m, h, hpomdp.Settings(solver="exact"))
 
 
 @pytest.mark.parametrize("abstraction", [False, True])
