@@ -33,7 +33,7 @@ import fnmatch
 import math
 from dataclasses import dataclass, field
 from types import MappingProxyType
-from typing import Mapping, Sequence
+from typing import Iterable, Mapping, Sequence
 
 from layers.errors import PartsError
 from layers.suggest import suggest
@@ -183,11 +183,14 @@ def build(
         _check_precision(("precision",), precision)
     root = _root(root, by_name)
     if by_name[root].done:
-        raise HierarchyError(("tasks", root, "done"), f"the root '{root}' is never done: top-down execution "
-                                                      "starts from it at every step (3.4); name the states of a task below it")
-    if states is not None:
-        for t in tasks:
-            _check_done(t, tuple(states))
+        raise HierarchyError(("tasks", root, "done"),
+                             f"the root '{root}' is never done: top-down execution starts from it at every "
+                             "step (3.4); name the states of a task below it")
+    missed = unmatched_done(tasks, states) if states is not None else None
+    if states is not None and missed is not None:
+        t, i, p = missed
+        raise HierarchyError(("tasks", t.name, "done", i),
+                             f"'{p}' matches no state of the model{suggest(p, list(states))}")
     order = _bottom_up(root, by_name)
     unreached = [t for t in by_name if t not in order]
     if unreached:
@@ -226,11 +229,14 @@ def matching(pattern: str, states: Sequence[str]) -> tuple[int, ...]:
     return tuple(i for i, s in enumerate(states) if fnmatch.fnmatchcase(s, pattern))
 
 
-def _check_done(t: Task, states: tuple[str, ...]) -> None:
-    for i, p in enumerate(t.done):
-        if not matching(p, states):
-            raise HierarchyError(("tasks", t.name, "done", i),
-                                 f"'{p}' matches no state of the model{suggest(p, states)}")
+def unmatched_done(tasks: Iterable[Task], states: Sequence[str]) -> tuple[Task, int, str] | None:
+    """The first ``done`` pattern of ``tasks`` that matches none of ``states`` (task, index,
+    pattern), or None."""
+    for t in tasks:
+        for i, p in enumerate(t.done):
+            if not matching(p, states):
+                return t, i, p
+    return None
 
 
 def _check_solver(key: Key, solver: str, solvers: Sequence[str] | None) -> None:

@@ -46,7 +46,7 @@ import numpy as np
 from layers.pomdp import solvers
 from layers.pomdp.abstraction import minimise
 from layers.pomdp.anytime import Stop
-from layers.pomdp.hierarchy import Hierarchy, matching
+from layers.pomdp.hierarchy import Hierarchy, unmatched_done
 from layers.pomdp.model import ModelError, Pomdp, dense_stack
 from layers.pomdp.policy import AlphaPolicy
 from layers.suggest import suggest
@@ -256,11 +256,11 @@ def solve(m: Pomdp, h: Hierarchy, settings: Settings = Settings()) -> Hierarchic
     """
     if tuple(m.actions) != h.actions:
         raise ModelError(f"hierarchy: made for actions {list(h.actions)}, model '{m.name}' has {list(m.actions)}")
-    for t in h.tasks.values():
-        for p in t.done:
-            if not matching(p, m.states):
-                raise ModelError(f"hierarchy: task '{t.name}' is done in '{p}', which matches no state of model "
-                                 f"'{m.name}'{suggest(p, m.states)}")
+    missed = unmatched_done(h.tasks.values(), m.states)
+    if missed is not None:   # a hierarchy built without the model's states (hierarchy.build)
+        t, _, p = missed
+        raise ModelError(f"hierarchy: task '{t.name}' is done in '{p}', which matches no state of model "
+                         f"'{m.name}'{suggest(p, m.states)}")
     local: dict[str, LocalPolicy] = {}
     reports = []
     start_wall, start_cpu = time.perf_counter(), time.process_time()
