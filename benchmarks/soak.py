@@ -10,7 +10,7 @@ without. For each it reports:
 - **messages per channel**: published (summed over each process's last diagnostics of every
   incarnation: the counts restart with a restarted process, and a killed one's last second of
   wall time is missing from them), injected drops and duplicates (the processes' own fault
-  effects, ``faults/effect/{process}``), recorded (the MCAP), and the difference that the faults
+  effects, ``faults/effect/{process}/{fault id}``), recorded (the MCAP), and the difference that the faults
   do not explain: recorded - (published - dropped + duplicated);
 - **process restarts** (launch's summary and the faults it took);
 - **memory**: the resident set size (``VmRSS``) of every process, sampled every ``--sample-s``

@@ -31,7 +31,7 @@ waits for the ``filter/belief`` (or the filter's
 ``filter/features``, which comes just before it: a lost belief does not stall the run) and the
 ``sequencer/status`` stamped with that tick's clock (the sequencer ends every tick with one,
 after the tick's skill goals), each unless its process is not alive or a fault reported on
-``faults/effect/*`` loses or holds back the clock or every output that would say it answered
+``faults/effect/*/*`` loses or holds back the clock or every output that would say it answered
 (:class:`~layers.transport.fault_injector.Unwaited`), at most
 ``belief_timeout_s`` wall seconds in all (a timeout is counted in :attr:`SimNode.belief_timeouts`
 and in the bus diagnostics as ``filter/belief: belief wait timeout`` or ``sequencer/status:
@@ -63,7 +63,7 @@ from layers.control.skills import SkillGoal as Goal, SkillServer, SkillStatus as
 from layers.kb import Scenario, find, load
 from layers.transport import keyexpr, registry
 from layers.transport.bus import Bus, Handle
-from layers.transport.fault_injector import EFFECT, Unwaited
+from layers.transport.fault_injector import EFFECTS, Unwaited
 from layers.transport.messages import (Belief, Clock, FaultEvent, Features, ForceTorque, Localization, SequencerStatus,
                                        SkillGoal, SkillStatus, TruthCup, TruthGesture, TruthIntent, TruthRobotPose,
                                        TruthUtterance)
@@ -153,7 +153,7 @@ class SimNode(Driver):
                          bus.subscribe("filter/features", Features, lambda m: self._on_done("filter", m.stamp_ns)),
                          bus.subscribe("sequencer/status", SequencerStatus,
                                        lambda m: self._on_done("sequencer", m.stamp_ns)),
-                         bus.subscribe(f"{EFFECT}/*", FaultEvent, self._on_fault_effect),
+                         bus.subscribe(EFFECTS, FaultEvent, self._on_fault_effect),
                          bus.watch_alive(self._on_alive)]
         for process in bus.alive():   # the watch reports the present tokens later, maybe after the first tick
             self._on_alive(process, True)

@@ -109,7 +109,7 @@ def faults_from_args(args: argparse.Namespace, start_ns: int, end_ns: int | None
 def cmd_inject(args: argparse.Namespace) -> int:
     from layers.runtime import process
     from layers.transport import zenoh_bus
-    from layers.transport.fault_injector import EFFECT, inject_key
+    from layers.transport.fault_injector import EFFECTS, inject_key
     from layers.transport.messages import Clock, FaultEvent
 
     if args.for_ns is None and args.blackout is not None:
@@ -123,7 +123,7 @@ def cmd_inject(args: argparse.Namespace) -> int:
         raise ValueError(str(e)) from None
     with process.Signals(stop), bus:
         bus.subscribe("clock", Clock, lambda m: clock.append(m.stamp_ns))   # the latched value, then live
-        bus.subscribe(f"{EFFECT}/*", FaultEvent, effects.append)
+        bus.subscribe(EFFECTS, FaultEvent, effects.append)
         now = max(clock) if clock else None
         start = now or 0
         end = None if args.for_ns is None or now is None else start + args.for_ns

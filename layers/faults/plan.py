@@ -62,7 +62,7 @@ import numpy as np
 from layers.kb.errors import KbError
 from layers.kb.loader import _read as read_toml
 from layers.suggest import suggest
-from layers.transport.link_faults import LINK_KINDS, PROBABILITY_KINDS, LinkFault
+from layers.transport.link_faults import LINK_KINDS, PROBABILITY_KINDS, FaultSpecError, LinkFault, check_fault_id
 
 PROCESS_KINDS = ("kill", "pause")
 KINDS = LINK_KINDS + PROCESS_KINDS
@@ -185,6 +185,11 @@ def parse(doc: Mapping, path: Path | None = None, end_ns: int | None = None) -> 
     faults = [_fault(e, i, seed, path) for i, e in enumerate(entries)]
     if "random" in doc:
         faults += _random_section(doc["random"], seed, path, end_ns, len(faults))
+    ids = [f.fault_id for f in faults]
+    twice = sorted({i for i in ids if ids.count(i) > 1})
+    if twice:   # one id, one fault: its events and effect reports are keyed by it
+        raise PlanError(path, ("faults",), f"fault ids {twice} are given to more than one fault "
+                                           "(a [random] fault is r0, r1, ...; an unnamed one f0, f1, ...)")
     faults.sort(key=lambda f: (f.at_ns, f.fault_id))
     return Plan(tuple(faults), seed, str(path) if path else "")
 
@@ -236,7 +241,13 @@ def _fault(e: object, i: int, seed: int, path: Path | None) -> Fault:
             kw[name] = duration(k)
     if "offset" in e:
         kw["offset_ns"] = duration("offset", negative=True)
-    fault_id = str(e.get("id", f"f{i}"))
+    fault_id = e.get("id", f"f{i}")
+    if not isinstance(fault_id, str):
+        raise PlanError(path, where + ("id",), f"expected a string, got {fault_id!r}")
+    try:   # it names the fault's keys: faults/inject/{id}, faults/effect/{process}/{id}
+        check_fault_id(fault_id)
+    except FaultSpecError as err:
+        raise PlanError(path, where + ("id",), str(err)) from None
     fault = Fault(fault_id, kind, target, seed=seed + i, **kw)
     if not fault.is_process:
         try:

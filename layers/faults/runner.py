@@ -13,7 +13,8 @@
   so the recording has it next to its effects. A restarted recorder writes a new file,
   ``{stem}-restart{n}{suffix}`` (the killed one is left as it was, to be recovered);
 - :meth:`FaultRunner.finish`, before the processes are stopped: every link fault is lifted
-  (``active=False``), so that every process reports what it did on ``faults/effect/{process}``.
+  (``active=False``), so that every process reports what it did on
+  ``faults/effect/{process}/{fault id}``.
 
 Timing of process faults is launch's view of the clock (a few ticks behind the simulator at
 high rates), so they are not reproducible to the tick as link faults are.

@@ -7,7 +7,7 @@
   (the measurements of the feature filters),
 - ``sequencer/executed`` (the robot act ``u`` of the HMMs, grasp and place outcomes, and the
   decision step of the classic POMDP),
-- ``faults/effect/*``: a link fault that loses or holds back a measurement stream's reports
+- ``faults/effect/*/*``: a link fault that loses or holds back a measurement stream's reports
   (:data:`~layers.transport.fault_injector.HOLDING`) has touched one; while it lasts, ticks do
   not wait for that stream (:meth:`~layers.filter.schedule.Schedule.unwait`), so that in
   lockstep a dropped or delayed report does not stall the run until the simulator's watchdog;
@@ -47,7 +47,7 @@ from layers.filter.tracker import Rejected, TimeConfig
 from layers.filter.schedule import SPORADIC, Schedule, Tick
 from layers.kb.scenario import ActSource
 from layers.transport.bus import Bus, Handle
-from layers.transport.fault_injector import EFFECT, Unwaited
+from layers.transport.fault_injector import EFFECTS, Unwaited
 from layers.transport.messages import (
     Activity, Belief, Clock, Executed, FaultEvent, Features, ForceTorque, Localization, SkillGoal, SkillStatus,
     Speech,
@@ -82,7 +82,7 @@ class FilterNode(Node):
             ("control/activity", Activity, self._on_activity),
             ("control/force_torque", ForceTorque, self._on_force_torque),
             ("sequencer/executed", Executed, self._on_executed),
-            (f"{EFFECT}/*", FaultEvent, self._on_fault_effect),
+            (EFFECTS, FaultEvent, self._on_fault_effect),
             ("clock", Clock, self._on_clock),
         )
         for source in self.acts:

@@ -7,7 +7,7 @@
   ``control/skill/*/status``; while a ``filter`` process is alive, the tick of a clock waits
   for the belief (``fsm``: the feature state) stamped with it, so it decides on the belief of
   that tick whatever the order of arrival (a newer clock runs a waiting tick first), except
-  while a fault reported on ``faults/effect/*`` loses or holds back that output
+  while a fault reported on ``faults/effect/*/*`` loses or holds back that output
   (:class:`~layers.transport.fault_injector.Unwaited`), so that in lockstep it never stalls the run;
 - queries ``reasoner/decide`` with the latest belief each time a program has finished
   (``--decide-timeout`` wall seconds; :data:`WATCHDOG_S` when the clock's rate says the simulator
@@ -39,7 +39,7 @@ from layers.sequencer.executive import Choice, Config, Executive, Snapshot, Step
 from layers.sequencer.program import Program
 from layers.sequencer.tick import StartGoal
 from layers.transport.bus import Bus, Handle, QueryError, QueryTimeout
-from layers.transport.fault_injector import EFFECT, Unwaited
+from layers.transport.fault_injector import EFFECTS, Unwaited
 from layers.transport.messages import (
     Belief, Clock, DecideRequest, Decision, Executed, FaultEvent, Features, Outcome, SequencerStatus, SkillGoal,
     SkillStatus,
@@ -84,7 +84,7 @@ class SequencerNode(Node):
         self._bus = bus
         subs: list[tuple[str, type[Any], Callable[[Any], None]]] = [("filter/belief", Belief, self._on_belief), ("filter/features", Features, self._on_features),
                 ("control/skill/*/status", SkillStatus, self._on_status), ("clock", Clock, self._on_clock),
-                (f"{EFFECT}/*", FaultEvent, self._on_fault_effect)]
+                (EFFECTS, FaultEvent, self._on_fault_effect)]
         for key, kind, cb in subs:
             self._handles.append(bus.subscribe(key, kind, cb))
         self._handles.append(bus.watch_alive(self._on_alive))

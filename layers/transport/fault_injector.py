@@ -13,8 +13,11 @@ From then on the bus hands every payload it publishes to :meth:`FaultInjector.se
 applies :class:`~layers.transport.link_faults.LinkFaults` and puts what comes out on the wire.
 The node cannot tell: it publishes as before and its diagnostics count what it published.
 
-What the faults did is published on ``faults/effect/{process}``, so that a recording has it
-next to its effects: when a fault first touches a payload of this process (``active=True``,
+What the faults did is published on ``faults/effect/{process}/{fault id}``, so that a recording
+has it next to its effects, and latched per fault: a process that (re)starts while several
+faults are active learns of each of them (one latched key per process would hold only the
+latest report, and a late joiner would wait for a stream that an earlier fault still holds).
+Fault ids are one key chunk (:func:`~layers.transport.link_faults.check_fault_id`). Reports go: when a fault first touches a payload of this process (``active=True``,
 ``params``: ``id``, ``process``, ``first_ns``, and ``keys``: ``key=1``, the key it touched) and,
 if it touched any, once, when its window is over (the process publishes something stamped at or
 after its end) or it is lifted (``active=False``, with ``affected``, the number of payloads it
@@ -30,7 +33,7 @@ from collections.abc import Iterable
 from typing import Callable
 
 from layers.transport import keyexpr
-from layers.transport.link_faults import LINK_KINDS, Effect, FaultSpecError, LinkFault, LinkFaults
+from layers.transport.link_faults import LINK_KINDS, Effect, FaultSpecError, LinkFault, LinkFaults, check_fault_id
 from layers.transport.messages import FaultEvent
 
 log = logging.getLogger(__name__)
@@ -38,7 +41,9 @@ log = logging.getLogger(__name__)
 INJECT = "faults/inject"
 """Relative prefix of injection events: ``faults/inject/{fault id}``."""
 EFFECT = "faults/effect"
-"""Relative prefix of effect reports: ``faults/effect/{process}``."""
+"""Relative prefix of effect reports: ``faults/effect/{process}/{fault id}`` (:func:`effect_key`)."""
+EFFECTS = f"{EFFECT}/*/*"
+"""What a process that takes effect reports subscribes to: every process's, every fault's."""
 
 
 HOLDING = ("drop", "blackout", "delay", "reorder", "corrupt", "clock_offset")
@@ -47,7 +52,7 @@ by the receiving transport) or come after its tick (held back, or stamped behind
 
 
 def touched(event: FaultEvent, keys: Iterable[str]) -> tuple[str, ...]:
-    """Which of ``keys`` the fault of an effect report (``faults/effect/*``) may lose or hold back
+    """Which of ``keys`` the fault of an effect report (``faults/effect/*/*``) may lose or hold back
     (:data:`HOLDING`): those its target key expression intersects; for ``clock_offset``, whose
     target is a process, the keys the report names. Empty for every other kind."""
     if event.kind not in HOLDING:
@@ -70,7 +75,7 @@ def _named_keys(param: object) -> set[str]:
 
 class Unwaited:
     """The keys of ``keys`` that a process waiting each tick for them should not wait for now:
-    some fault reported on ``faults/effect/*`` loses or holds back their payloads and is not over.
+    some fault reported on ``faults/effect/*/*`` loses or holds back their payloads and is not over.
 
     In lockstep (every rate but real time) the simulator publishes tick t + 1 only once the
     filter and the sequencer have answered tick t, and each of them waits for its inputs of t;
@@ -102,7 +107,7 @@ class Unwaited:
         try:
             return self.on_effect(event)
         except ValueError as e:
-            diagnostics.count_rejected(f"{EFFECT}/*", "fault effect without its id", str(e))
+            diagnostics.count_rejected(EFFECTS, "fault effect without its id", str(e))
             return False
 
     def __contains__(self, key: str) -> bool:
@@ -110,10 +115,14 @@ class Unwaited:
 
 
 def inject_key(fault_id: str) -> str:
-    """The key of fault ``fault_id``'s injection events (one chunk: no '/' or '*' in the id)."""
-    if not fault_id or any(c in fault_id for c in "/*#?$ "):
-        raise FaultSpecError(f"fault id '{fault_id}' must be one key chunk (no '/', '*', spaces)")
-    return f"{INJECT}/{fault_id}"
+    """The key of fault ``fault_id``'s injection events (:class:`FaultSpecError` unless the id is
+    one key chunk)."""
+    return f"{INJECT}/{check_fault_id(fault_id)}"
+
+
+def effect_key(process: str, fault_id: str) -> str:
+    """The key of what fault ``fault_id`` did in process ``process``: ``faults/effect/{process}/{fault_id}``."""
+    return f"{EFFECT}/{process}/{check_fault_id(fault_id)}"
 
 
 class FaultInjector:
@@ -177,7 +186,7 @@ class FaultInjector:
         if not active:
             if effect.last_ns is not None:
                 params["last_ns"] = effect.last_ns
-        self.bus.publish(f"{EFFECT}/{self.bus.process}",
+        self.bus.publish(effect_key(self.bus.process, fault.fault_id),
                          FaultEvent(stamp_ns=max(0, stamp_ns), kind=fault.kind, target=fault.target,
                                     params=params, active=active))
 

@@ -39,6 +39,18 @@ def check(key: str) -> str:
     return key
 
 
+def check_chunk(chunk: str, what: str) -> str:
+    """Return ``chunk`` if it can stand as one chunk of a concrete key (a process name, a fault
+    id), else raise :class:`KeyExprError` naming ``what``: no ``/``, no ``*``, none of ``#?$``
+    or spaces, and not starting with ``@`` (Zenoh's verbatim chunks, which no wildcard matches:
+    a subscriber on ``faults/effect/*/*`` would never see ``faults/effect/sim/@x``)."""
+    if (not isinstance(chunk, str) or not chunk or "/" in chunk or "*" in chunk or chunk.startswith("@")
+            or _FORBIDDEN & set(chunk)):
+        raise KeyExprError(f"{what} {chunk!r} must be one key chunk: no '/', '*', '#', '?', '$' or spaces, "
+                           "not starting with '@'")
+    return chunk
+
+
 def is_concrete(key: str) -> bool:
     """True if ``key`` has no wildcard (it names one resource)."""
     return "*" not in key

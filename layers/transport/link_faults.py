@@ -54,6 +54,17 @@ class FaultSpecError(ValueError):
     """A fault description is invalid; names the fault, the parameter and what was expected."""
 
 
+def check_fault_id(fault_id: str) -> str:
+    """Return ``fault_id`` if it can name a fault in keys: one key chunk
+    (:func:`~layers.transport.keyexpr.check_chunk`), as in ``faults/inject/{id}`` and
+    ``faults/effect/{process}/{id}``. A fault id is a name given by a person (a plan's ``id``,
+    ``layers inject``'s tag), so a bad one is refused where it is given rather than rewritten."""
+    try:
+        return keyexpr.check_chunk(fault_id, "fault id")
+    except keyexpr.KeyExprError as e:
+        raise FaultSpecError(str(e)) from None
+
+
 @dataclass(frozen=True)
 class LinkFault:
     """One fault on published payloads (module docstring); ``fault_id`` names it in events."""
@@ -70,6 +81,7 @@ class LinkFault:
     seed: int = 0
 
     def __post_init__(self) -> None:
+        check_fault_id(self.fault_id)
         where = f"fault '{self.fault_id}'"
         if self.kind not in LINK_KINDS:
             from layers.suggest import suggest
@@ -116,7 +128,9 @@ class LinkFault:
     def from_event(cls, e: FaultEvent) -> "LinkFault":
         """The fault an injection event describes (:class:`FaultSpecError` if it does not)."""
         p = dict(e.params)
-        fault_id = str(p.pop("id", "") or f"{e.kind}@{e.target}")
+        fault_id = p.pop("id", None)
+        if not isinstance(fault_id, str):
+            raise FaultSpecError(f"{e.kind} fault on '{e.target}': no string 'id' parameter (its name, one key chunk)")
         kwargs: dict[str, Any] = {}
         for name, kind in (("start_ns", int), ("end_ns", int), ("delay_ns", int), ("jitter_ns", int),
                            ("offset_ns", int), ("seed", int), ("p", float)):

@@ -10,8 +10,9 @@ Keys here are relative to the namespace (DESIGN.md, "Key expressions"): the bus 
 - state (clock, features, belief, sequencer status) is reliable, blocks, and is *latched*: a
   late joiner receives the last sample (the simulator waits on the belief at ``--rate max``, so
   the clock and belief must not be lost);
-- faults (``faults/inject/{id}``, ``faults/effect/{process}`` ...) are events, reliable, and
-  latched: a process that starts while a fault is active learns of it before it publishes;
+- faults (``faults/inject/{id}``, ``faults/process/{process}``, ``faults/effect/{process}/{id}``)
+  are events, reliable, and latched, one key per fault (and per process for its effect): a
+  process that starts while faults are active learns of each of them before it publishes;
 - diagnostics are best effort, dropped first, at background priority;
 - the Foxglove view of the run (``viz/...``) is reliable at a low priority; its static map is
   latched.
@@ -155,10 +156,7 @@ def check_namespace(ns: str) -> str:
 
 def check_process(name: str) -> str:
     """Return ``name`` if it can name a process in keys (one chunk: ``diagnostics/{name}``)."""
-    keyexpr.check(name)
-    if "/" in name or not keyexpr.is_concrete(name):
-        raise keyexpr.KeyExprError(f"process name '{name}' must be one key chunk without '/' or '*'")
-    return name
+    return keyexpr.check_chunk(name, "process name")
 
 
 def full_key(ns: str, rel: str) -> str:

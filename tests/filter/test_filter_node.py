@@ -248,6 +248,30 @@ def test_in_lockstep_a_stream_under_a_fault_is_not_waited_for_while_the_fault_la
     node.close()
 
 
+def test_a_filter_started_while_two_faults_are_active_waits_for_neither_faults_stream():
+    """Both faults touched the simulator's payloads and reported it (latched), neither is over; a
+    filter (re)started then learns of both and does not wait for localization or force-torque.
+    With one latched report per process it would learn only of the later one and wait for the
+    other's stream at every tick (until the fault ended, or the watchdog in lockstep)."""
+    bus = MemoryBus()
+    sim = bus.peer("sim")
+    FaultInjector(sim).attach()
+    world = World(sim)
+    for fault in (LinkFault("f1", "blackout", "control/localization", start_ns=0),
+                  LinkFault("f2", "blackout", "control/force_torque", start_ns=0)):
+        bus.publish(inject_key(fault.fault_id), fault.event(0))
+    world.measure(0, speech=None, activity=None)     # both faults touch a payload: both report it
+    node = _fresh()
+    node.start(bus.peer("filter"))
+    beliefs: list[Belief] = []
+    bus.peer("reasoner").subscribe("filter/belief", Belief, beliefs.append)
+    for t in range(6):   # in lockstep: the belief of tick t comes before the clock of t + 1
+        world.step(t)
+        assert beliefs and beliefs[-1].stamp_ns == t * TICK, f"tick {t} waits"
+    assert node.schedule.unwaited == frozenset({"control/localization", "control/force_torque"})
+    node.close()
+
+
 def test_close_unsubscribes():
     node = _fresh("fpomdp")
     bus, world, beliefs, _ = _system(node)

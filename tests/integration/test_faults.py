@@ -178,7 +178,8 @@ def on(rows, key: str) -> list[dict]:
 
 def effect(rows, fault_id: str, process: str) -> dict:
     """The final effect report of ``fault_id`` by ``process`` (what it did)."""
-    (e,) = [m for m in on(rows, f"faults/effect/{process}") if m["params"]["id"] == fault_id and not m["active"]]
+    (e,) = [m for m in on(rows, f"faults/effect/{process}/{fault_id}") if not m["active"]]
+    assert e["params"]["id"] == fault_id
     return e["params"]
 
 

@@ -154,11 +154,11 @@ def test_a_tick_does_not_wait_for_a_belief_a_fault_holds_back_until_the_fault_is
     w.clock(50 * MS)                    # waits for the belief of 50 ms ...
     assert w.status == []
     effect = dict(kind="delay", target="filter/**", params={"id": "d1", "process": "filter"})
-    w.bus.publish("faults/effect/filter", FaultEvent(stamp_ns=50 * MS, **effect))
+    w.bus.publish("faults/effect/filter/d1", FaultEvent(stamp_ns=50 * MS, **effect))
     assert w.status[-1].stamp_ns == 50 * MS          # ... until the fault says it is held back
     w.clock(100 * MS)                   # while the fault lasts a tick does not wait
     assert w.status[-1].stamp_ns == 100 * MS
-    w.bus.publish("faults/effect/filter", FaultEvent(stamp_ns=120 * MS, active=False, **effect))
+    w.bus.publish("faults/effect/filter/d1", FaultEvent(stamp_ns=120 * MS, active=False, **effect))
     w.clock(150 * MS)                   # over: it waits again
     assert w.status[-1].stamp_ns == 100 * MS
     w.belief(150 * MS)

@@ -210,7 +210,7 @@ def test_rate_max_does_not_wait_for_an_output_a_fault_loses(waiter, target):
     fake_filter(bus, True)
     bus.peer("sequencer").declare_alive()           # alive, but its statuses are lost
     process = "sequencer" if target != "clock" else "sim"
-    bus.publish(f"faults/effect/{process}", FaultEvent(stamp_ns=0, kind="blackout", target=target,
+    bus.publish(f"faults/effect/{process}/b1", FaultEvent(stamp_ns=0, kind="blackout", target=target,
                                                        params={"id": "b1", "process": process}))
     clocks = []
     bus.subscribe("clock", Clock, clocks.append)

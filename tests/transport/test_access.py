@@ -59,7 +59,7 @@ def test_every_stream_has_a_sender_and_every_user_a_subject():
         if s.pattern == "diagnostics/*":
             key = "robot/diagnostics/filter"
         if s.pattern == "faults/**":
-            key = "robot/faults/effect/sim"
+            key = "robot/faults/effect/sim/f1"
         assert senders(acl, key), s.pattern
     assert sorted(u for s in acl["subjects"] for u in s["usernames"]) == sorted(USERS)
     for user in USERS:   # each sends its diagnostics and its liveliness token, and nobody else's
@@ -137,3 +137,16 @@ def test_layers_secure_writes_a_folder_that_configures_every_process(tmp_path):
     c = zenoh_config("client", config_file=config, process="sequencer")
     assert json.loads(c.get_json("transport/auth/usrpwd/password")) == users["sequencer"]
     assert json.loads(c.get_json("transport/link/tls/root_ca_certificate")) == str(tmp_path / "sec" / "certs" / "ca.pem")
+
+
+EFFECT_REPORTERS = ("sim", "speech", "activity", "filter", "reasoner", "sequencer", "recorder", "viz")
+"""The processes started by ``layers run``: each has a fault injector, which reports effects."""
+
+
+def test_each_process_reports_fault_effects_as_itself_one_key_per_fault():
+    acl = _acl()
+    for process in EFFECT_REPORTERS:
+        for fault_id in ("f1", *EFFECT_REPORTERS):     # a fault named like a process, or 'viz'
+            assert senders(acl, f"robot/faults/effect/{process}/{fault_id}") == {process}, (process, fault_id)
+        assert senders(acl, f"robot/faults/effect/{process}") == set()          # the key before faults had their own
+        assert senders(acl, f"robot/faults/effect/{process}/f1/x") == set()

@@ -9,7 +9,7 @@ from hypothesis import given, settings, strategies as st
 
 from layers.transport import codec
 from layers.transport.bus import MemoryBus
-from layers.transport.fault_injector import FaultInjector, Unwaited, inject_key, touched
+from layers.transport.fault_injector import EFFECTS, FaultInjector, Unwaited, effect_key, inject_key, touched
 from layers.transport.link_faults import FaultSpecError, LinkFault, LinkFaults
 from layers.transport.messages import Clock, FaultEvent, Speech
 
@@ -45,7 +45,7 @@ def test_drop_with_p_one_is_a_blackout_and_p_zero_changes_nothing():
 
 def test_a_fault_on_another_key_or_on_faults_keys_changes_nothing():
     assert len(run(LinkFault("x", "blackout", "control/activity"))) == 20
-    assert len(run(LinkFault("x", "blackout", "**"), key="faults/effect/speech")) == 20
+    assert len(run(LinkFault("x", "blackout", "**"), key="faults/effect/speech/x")) == 20
 
 
 def test_delay_releases_when_the_publisher_reaches_the_time():
@@ -113,7 +113,9 @@ def test_the_injector_on_a_memory_bus():
     FaultInjector(pub).attach()
     got, effects = [], []
     bus.subscribe("control/speech", Speech, got.append)
-    bus.subscribe("faults/effect/*", FaultEvent, effects.append)
+    keys = []
+    bus.subscribe(EFFECTS, FaultEvent, effects.append)
+    bus.subscribe_raw(EFFECTS, lambda k, _: keys.append(k))
     fault = LinkFault("b1", "blackout", "control/speech", start_ns=100 * MS, end_ns=200 * MS)
     bus.publish(inject_key("b1"), fault.event(0))
     for i in range(6):
@@ -122,6 +124,7 @@ def test_the_injector_on_a_memory_bus():
     assert [m.stamp_ns // MS for m in got] == [0, 50, 200, 250]
     assert [(e.active, e.params["affected"]) for e in effects] == [(True, 1), (False, 2)]
     assert effects[1].params["keys"] == "control/speech=2" and effects[1].params["process"] == "speech"
+    assert keys == ["faults/effect/speech/b1"] * 2       # one key per process and fault
     assert pub.diagnostics.published["control/speech"] == 6   # the node published them all
 
 
@@ -168,7 +171,7 @@ def test_what_a_fault_effect_says_is_not_to_be_waited_for():
         u.on_effect(FaultEvent(stamp_ns=0, kind="drop", target="filter/belief"))
     bus = MemoryBus(process="filter")         # in a process: counted, nothing changes
     assert not u.take(FaultEvent(stamp_ns=0, kind="drop", target="filter/belief"), bus.diagnostics)
-    assert bus.diagnostics.rejected == {"faults/effect/*: fault effect without its id": 1} and u.faults == {}
+    assert bus.diagnostics.rejected == {"faults/effect/*/*: fault effect without its id": 1} and u.faults == {}
 
 
 def test_the_start_of_an_effect_names_the_key_it_touched():
@@ -176,8 +179,26 @@ def test_the_start_of_an_effect_names_the_key_it_touched():
     pub = bus.peer("speech")
     FaultInjector(pub).attach()
     effects = []
-    bus.subscribe("faults/effect/*", FaultEvent, effects.append)
+    bus.subscribe(EFFECTS, FaultEvent, effects.append)
     fault = LinkFault("c1", "clock_offset", "speech", start_ns=0, offset_ns=-100 * MS)
     bus.publish(inject_key("c1"), fault.event(0))
     pub.publish("control/speech", codec.decode(speech(50), Speech))
     assert effects[0].active and effects[0].params["keys"] == "control/speech=1"
+
+
+@pytest.mark.parametrize("fault_id", ["a/b", "*", "**", "x$y", "a b", "@x", "", "q?"])
+def test_a_fault_id_is_one_key_chunk(fault_id):
+    """Its injection and effect keys name it in one chunk; '@x' would be a Zenoh verbatim chunk,
+    which the subscribers' wildcards (faults/effect/*/*) never match."""
+    with pytest.raises(FaultSpecError, match="fault id .* must be one key chunk"):
+        LinkFault(fault_id, "blackout", "clock")
+    with pytest.raises(FaultSpecError, match="must be one key chunk"):
+        effect_key("sim", fault_id)
+    with pytest.raises(FaultSpecError, match="must be one key chunk"):
+        inject_key(fault_id)
+    assert effect_key("sim", "f-1.2_x@y") == "faults/effect/sim/f-1.2_x@y"
+
+
+def test_an_injection_event_without_its_id_is_refused():
+    with pytest.raises(FaultSpecError, match="blackout fault on 'control/\\*\\*': no string 'id' parameter"):
+        LinkFault.from_event(FaultEvent(stamp_ns=0, kind="blackout", target="control/**"))
