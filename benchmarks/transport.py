@@ -180,7 +180,7 @@ def local_costs() -> dict:
     for key, msg in tick_messages(50_000_000):
         kind, data = type(msg), codec.encode(msg)
         fields = {f: getattr(msg, f) for f in msg.__struct_fields__}
-        deliver = receiver(counters, kind, lambda x: None, strict=False)
+        deliver = receiver(counters, registry.stream_for(key), lambda x: None, strict=False)
         out[key] = {"build_us": round(_us(lambda: kind(**fields)), 1),
                     "publish_us": round(_us(lambda: (check_publish(key, msg), codec.encode(msg),
                                                      registry.full_key("robot", key))), 1),

@@ -3,8 +3,8 @@
 Zenoh's threads only append ``(key, payload)`` to a queue (bounded by ``queue_max``; a payload
 arriving at a full queue is dropped and counted); the node's writer thread writes the queue with
 :class:`layers.transport.recording.Recorder`, so a slow disk never stalls the bus. Drops (full
-queue, payloads that do not decode, unknown keys) are counted per reason, in :attr:`drops` and
-in the process's diagnostics.
+queue, payloads that do not decode or exceed their stream's size bound, unknown keys) are
+counted per reason, in :attr:`drops` and in the process's diagnostics.
 
 Crash safety: the chunk in progress is flushed to the file every ``flush_interval_s`` of wall
 time and every ``flush_interval_s`` of simulated time (the recorded clock), whichever comes

@@ -8,7 +8,10 @@ and must be keys of :mod:`layers.transport.registry`, which fixes each key's mes
 Every message goes through the codec, even in memory, so a payload that fails to decode or
 validate is handled the same everywhere: the receiving bus counts it in its
 :class:`DiagnosticCounters` under its reason, logs it, and drops it; the callback never sees it
-and the bus keeps running.
+and the bus keeps running. A payload longer than its stream's bound
+(:attr:`~layers.transport.registry.Stream.max_bytes`) is refused so before it is parsed
+(reason ``{Type}.$: payload too large``): a ``huge`` corruption, or a hostile publisher, then
+costs a subscriber only the bytes it was handed.
 
 :class:`MemoryBus` runs in one thread, in simulated time. Delivery is through one FIFO queue
 per :class:`MemoryBroker`: :meth:`MemoryBus.publish` appends, then drains the queue unless a
@@ -216,18 +219,22 @@ def check_kind(key: str, kind: type[Message], *, reply: bool = False) -> registr
 
 
 def receiver(
-    counters: DiagnosticCounters, kind: type[M], callback: Callable[[M], None], strict: bool
+    counters: DiagnosticCounters, stream: registry.Stream, callback: Callable[[M], None], strict: bool
 ) -> Callable[[str, bytes], None]:
-    """A raw callback ``(rel_key, data)`` that counts, decodes, rejects garbage, and calls back.
+    """A raw callback ``(rel_key, data)`` that counts, decodes as ``stream``'s type (refusing
+    what is longer than its bound unread), rejects garbage, and calls back: the one place where
+    payloads enter a typed subscriber, on every bus.
 
     An exception raised by ``callback`` is logged and counted under reason 'callback error';
     with ``strict`` it is re-raised (MemoryBus tests should fail loudly on a node's bug).
     """
 
+    kind, max_bytes = stream.kind, stream.max_bytes
+
     def on_payload(key: str, data: bytes) -> None:
         counters.count_received(key)
         try:
-            msg = codec.decode(data, kind)
+            msg = codec.decode(data, kind, max_bytes)
         except codec.DecodeError as e:
             counters.count_rejected(key, e.reason, str(e))
             log.warning("rejected payload on '%s': %s", key, e)
@@ -399,9 +406,13 @@ class SessionBase:
     diagnostics: DiagnosticCounters
 
     def publish(self, key: str, msg: Message) -> None:
-        """Check ``msg`` against ``key``'s stream, encode, count and send it."""
-        check_publish(key, msg)
+        """Check ``msg`` against ``key``'s stream, encode, count and send it. A message longer
+        than the stream's bound, which every receiver would refuse, raises
+        :class:`~layers.transport.codec.EncodeError` (as one that would not decode does)."""
+        stream = check_publish(key, msg)
         data = codec.encode(msg)
+        if len(data) > stream.max_bytes:
+            raise codec.EncodeError(codec.too_large(type(msg), len(data), stream.max_bytes))
         self.diagnostics.count_published(key)
         self._send(key, data, msg.stamp_ns)
 
@@ -456,8 +467,8 @@ class MemoryBus(SessionBase):
         self.broker.put(self._full(key), data, check_publish(key, None).qos.latched)
 
     def subscribe(self, key: str, kind: type[M], callback: Callable[[M], None]) -> Handle:
-        check_kind(key, kind)
-        return self.subscribe_raw(key, receiver(self.diagnostics, kind, callback, self.strict), count=False)
+        stream = check_kind(key, kind)
+        return self.subscribe_raw(key, receiver(self.diagnostics, stream, callback, self.strict), count=False)
 
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None], *, count: bool = True) -> Handle:
         """Call ``callback(rel_key, data)`` for every payload on keys matching ``key``."""
@@ -522,7 +533,7 @@ def answer_query(
     """Decode a request, run ``handler``, encode its reply; :class:`QueryFailed` on any error."""
     counters.count_received(key)
     try:
-        request = codec.decode(data, stream.kind)
+        request = codec.decode(data, stream.kind, stream.max_bytes)
     except codec.DecodeError as e:
         counters.count_rejected(key, e.reason, str(e))
         log.warning("rejected query on '%s': %s", key, e)
@@ -543,7 +554,7 @@ def answer_query(
 def decode_reply(counters: DiagnosticCounters, key: str, data: bytes, reply_type: type[R]) -> R:
     counters.count_received(key)
     try:
-        return codec.decode(data, reply_type)
+        return codec.decode(data, reply_type, registry.stream_for(key).max_bytes)
     except codec.DecodeError as e:
         counters.count_rejected(key, e.reason, str(e))
         raise QueryError(f"query '{key}': reply rejected: {e}") from None

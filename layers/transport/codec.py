@@ -76,15 +76,27 @@ def encode(msg: Message, *, check: bool = True) -> bytes:
     return data
 
 
-def decode(data: bytes | bytearray | memoryview, kind: type[M]) -> M:
-    """Decode and validate JSON ``data`` as a ``kind``; raise :class:`DecodeError` if invalid."""
+def decode(data: bytes | bytearray | memoryview, kind: type[M], max_bytes: int | None = None) -> M:
+    """Decode and validate JSON ``data`` as a ``kind``; raise :class:`DecodeError` if invalid.
+
+    With ``max_bytes`` (the bound of the payload's stream, :attr:`layers.transport.registry.Stream.max_bytes`),
+    a payload longer than that is refused before it is parsed (reason ``{Type}.$: payload too
+    large``; the message gives the size and the bound), so that an oversized payload costs its
+    receiver nothing beyond its bytes."""
     _check_kind(kind)
+    if max_bytes is not None and len(data) > max_bytes:
+        raise too_large(kind, len(data), max_bytes)
     try:
         return _decoder(kind).decode(data)
     except msgspec.ValidationError as e:
         raise _validation_error(kind.__name__, e) from None
     except msgspec.DecodeError as e:
         raise DecodeError(kind.__name__, "$", "invalid JSON", str(e)) from None
+
+
+def too_large(kind: type[Message], size: int, max_bytes: int) -> DecodeError:
+    """The error of a ``kind`` payload of ``size`` bytes, over its stream's bound ``max_bytes``."""
+    return DecodeError(kind.__name__, "$", "payload too large", f"{size} bytes > {max_bytes}, the bound of its stream")
 
 
 def _validation_error(kind: str, e: msgspec.ValidationError) -> DecodeError:

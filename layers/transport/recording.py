@@ -14,8 +14,11 @@ Times: ``log_time`` is simulated time, the latest ``{ns}/clock`` stamp the recor
 arrival order to break ties; ``publish_time`` is the message's own ``stamp_ns``.
 
 Only valid messages are written (every one validates against its channel's schema): a payload
-that does not decode, or whose key is not in the registry, is counted in :attr:`Recorder.drops`
-under its reason and skipped.
+that does not decode, that is longer than its stream's bound (refused unread, as every
+subscriber refuses it: :attr:`layers.transport.registry.Stream.max_bytes`), or whose key is not
+in the registry, is counted in :attr:`Recorder.drops` under its reason and skipped. What
+produced it is in the recording all the same: a ``corrupt`` fault's injection event and effect
+report.
 
 Reading: :func:`read_recording` gives the ``(log_time_ns, relative key, data)`` of every message
 (a file whose recorder was killed is recovered chunk by chunk up to the first incomplete one),
@@ -127,11 +130,12 @@ class Recorder:
         if self._closed:
             return self._drop("closed", f"'{key}': recorder is closed")
         try:
-            kind = registry.type_for(key)
+            stream = registry.stream_for(key)
         except (registry.UnknownKey, ValueError) as e:
             return self._drop("unknown key", str(e))
+        kind = stream.kind
         try:
-            msg = codec.decode(data, kind)
+            msg = codec.decode(data, kind, stream.max_bytes)
         except codec.DecodeError as e:
             return self._drop(f"{key}: {e.reason}", f"'{key}': {e}")
         if isinstance(msg, Clock):

@@ -16,6 +16,9 @@ Keys here are relative to the namespace (DESIGN.md, "Key expressions"): the bus 
 - diagnostics are best effort, dropped first, at background priority;
 - the Foxglove view of the run (``viz/...``) is reliable at a low priority; its static map is
   latched.
+
+Each stream also bounds the size of its payloads (:attr:`Stream.max_bytes`, default
+:data:`MAX_BYTES`): a receiver refuses a longer one before decoding it.
 """
 
 from __future__ import annotations
@@ -66,17 +69,37 @@ VIZ = Qos(reliable=True, block=True, priority="data_low")
 VIZ_STATE = Qos(reliable=True, block=True, priority="data_low", latched=True)
 
 
+MAX_BYTES = 64 * 1024
+"""Default bound on the size of one payload of a stream (request or reply), in bytes. The
+largest messages of a recorded ``layers demo --rate max --minutes 3`` (waiter, hpomdp): the
+static map 6.7 KB, diagnostics 1.1 KB, a belief 1.0 KB (28 states), a scene update 0.7 KB,
+every other message under 0.5 KB."""
+BELIEF_BYTES = 256 * 1024
+"""Bound of the streams that carry a belief (``filter/belief``, the ``reasoner/decide``
+request): 23 to 37 bytes a state (its name and probability), so 7000 states or more (waiter
+has 28)."""
+MAP_BYTES = 512 * 1024
+"""Bound of the static map (``viz/map``), which grows with the world's region cells and nodes
+(about 250 bytes each; waiter's map is 6.7 KB)."""
+
+
 @dataclass(frozen=True)
 class Stream:
     """A family of keys (``pattern``, relative), its message type and QoS.
 
     For a queryable stream, ``kind`` is the request type and ``reply`` the reply type.
+    ``max_bytes`` bounds the size of every payload of the stream (requests and replies alike):
+    a longer one is refused where it enters a process, before it is decoded
+    (:func:`layers.transport.bus.receiver`). The default, :data:`MAX_BYTES`, is far above every
+    message the system sends (a belief is about 1 KiB); a stream whose messages grow with the
+    kb gets its own bound.
     """
 
     pattern: str
     kind: type[Message]
     qos: Qos
     reply: type[Message] | None = None
+    max_bytes: int = MAX_BYTES
 
 
 STREAMS: tuple[Stream, ...] = (
@@ -88,8 +111,8 @@ STREAMS: tuple[Stream, ...] = (
     Stream("control/skill/*/goal", SkillGoal, COMMAND),
     Stream("control/skill/*/status", SkillStatus, COMMAND),
     Stream("filter/features", Features, STATE),
-    Stream("filter/belief", Belief, STATE),
-    Stream("reasoner/decide", DecideRequest, COMMAND, reply=Decision),
+    Stream("filter/belief", Belief, STATE, max_bytes=BELIEF_BYTES),
+    Stream("reasoner/decide", DecideRequest, COMMAND, reply=Decision, max_bytes=BELIEF_BYTES),
     Stream("reasoner/decision", Decision, COMMAND),
     Stream("sequencer/status", SequencerStatus, STATE),
     Stream("sequencer/executed", Executed, COMMAND),
@@ -99,7 +122,7 @@ STREAMS: tuple[Stream, ...] = (
     Stream("sim/truth/robot_pose", TruthRobotPose, EVENT),
     Stream("sim/truth/cup", TruthCup, EVENT),
     Stream("faults/**", FaultEvent, FAULT),
-    Stream("viz/map", SceneUpdate, VIZ_STATE),
+    Stream("viz/map", SceneUpdate, VIZ_STATE, max_bytes=MAP_BYTES),
     Stream("viz/scene", SceneUpdate, VIZ),
     Stream("viz/tf", FrameTransform, VIZ),
     Stream("viz/log", Log, VIZ),

@@ -295,8 +295,8 @@ class ZenohBus(SessionBase):
         publisher.put(data, attachment=_attachment())
 
     def subscribe(self, key: str, kind: type[M], callback: Callable[[M], None]) -> Handle:
-        check_kind(key, kind)
-        return self._subscribe(key, receiver(self.diagnostics, kind, callback, strict=False))
+        stream = check_kind(key, kind)
+        return self._subscribe(key, receiver(self.diagnostics, stream, callback, strict=False))
 
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]) -> Handle:
         """Call ``callback(rel_key, data)`` for every payload on keys matching ``key``."""

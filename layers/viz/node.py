@@ -60,10 +60,10 @@ class VizNode(Node):
             started(self.bus, self.name).publish("viz/tf", scene.estimate_tf(m))
 
     def _on_fault(self, key: str, data: bytes) -> None:
-        from layers.transport import codec
+        from layers.transport import codec, registry
 
         try:
-            m = codec.decode(data, FaultEvent)
+            m = codec.decode(data, FaultEvent, registry.stream_for(key).max_bytes)
         except codec.DecodeError as e:
             started(self.bus, self.name).diagnostics.count_rejected(key, e.reason, str(e))
             return

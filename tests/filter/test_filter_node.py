@@ -8,6 +8,7 @@ import pytest
 
 from layers.filter import node as filter_node
 from layers.filter.modes import FpomdpMode, MdpMode, PomdpMode, TimeConfig
+from layers.transport import codec, registry
 from layers.transport.bus import MemoryBus
 from layers.transport.fault_injector import FaultInjector, inject_key
 from layers.transport.link_faults import LinkFault
@@ -270,6 +271,32 @@ def test_a_filter_started_while_two_faults_are_active_waits_for_neither_faults_s
         assert beliefs and beliefs[-1].stamp_ns == t * TICK, f"tick {t} waits"
     assert node.schedule.unwaited == frozenset({"control/localization", "control/force_torque"})
     node.close()
+
+
+def test_an_oversized_measurement_is_refused_unread_and_the_belief_is_unaffected():
+    """A localization of tick 5 that puts the robot at table A, padded past its stream's bound
+    with whitespace (valid JSON, only longer): refused before it is decoded, counted with its
+    size and the bound, and every belief is that of the run without it. The same message
+    unpadded does move the belief (so the comparison can fail)."""
+    far = codec.encode(Localization(stamp_ns=5 * TICK, x_m=6.5, y_m=1.0, yaw_rad=0.0, covariance=COV))
+    oversized = far[:-1] + b" " * registry.MAX_BYTES + b"}"
+    runs = {}
+    for extra in (None, oversized, far):
+        node = _fresh()
+        bus, world, beliefs, _ = _system(node)
+        for t in range(10):
+            if t == 5 and extra is not None:
+                world.bus.publish_raw("control/localization", extra)
+            world.step(t)
+        runs[extra] = [b.probs for b in beliefs]
+        if extra is oversized:
+            diagnostics = node.bus.diagnostics
+            assert diagnostics.rejected == {"control/localization: Localization.$: payload too large": 1}
+            assert diagnostics.snapshot(0).last_rejection == (
+                f"control/localization: Localization.$: payload too large ({len(oversized)} bytes > 65536, "
+                "the bound of its stream)")
+        node.close()
+    assert len(runs[None]) == 10 and runs[oversized] == runs[None] != runs[far]
 
 
 def test_close_unsubscribes():

@@ -23,6 +23,7 @@ import math
 
 import pytest
 
+from layers.transport import registry
 from layers.transport.recording import read_recording, recording_info
 from tests.integration.conftest import check_schemas, launch
 
@@ -223,6 +224,9 @@ def test_malformed_payloads_are_rejected_where_they_enter_counted_and_never_reac
         # each corrupted payload is refused by the filter (best effort: a rare one may be lost on the way)
         assert 0.9 * sent <= sum(rejected.values()) <= sent, (sent, rejected)
         assert any("invalid JSON" in r for r in rejected) and any("must" in r or "Expected" in r for r in rejected)
+        # a huge one (1 MiB of padding) is refused by its size, before it is decoded
+        assert rejected.get(f"{key}: {registry.type_for(key).__name__}.$: payload too large", 0) >= 1, rejected
+        assert not any("padding" in r for r in rejected), rejected
     check_schemas(files[0])   # every recorded message (each belief among them) is valid
     beliefs = [m["stamp_ns"] for m in on(rows, "filter/belief")]
     assert all(b - a == 50_000_000 for a, b in zip(beliefs, beliefs[1:]) if a >= 5 * S and b <= 15 * S)

@@ -10,6 +10,7 @@ from hypothesis import given, settings, strategies as st
 
 from layers.transport import codec
 from layers.transport.corruption import CORRUPTIONS, HUGE_BYTES, corrupt
+from layers.transport.registry import STREAMS
 from tests.transport.conftest import sample_messages
 
 SAMPLES = list(sample_messages().values())
@@ -42,6 +43,16 @@ def test_each_kind_does_what_it_says():
         codec.decode(scaled, type(speech))
     _, nan = corrupt(data, rng, "nan")
     assert any(t in nan for t in (b"NaN", b"Infinity", b"1e999"))
+
+
+def test_a_huge_corruption_is_refused_by_the_size_bound_of_every_stream():
+    """Its 1 MiB of padding exceeds every stream's bound: a receiver refuses it unread."""
+    rng = np.random.default_rng(2)
+    for stream in STREAMS:
+        _, huge = corrupt(codec.encode(sample_messages()[stream.kind]), rng, "huge")
+        assert len(huge) > HUGE_BYTES > stream.max_bytes
+        with pytest.raises(codec.DecodeError, match=r"\$: payload too large \(\d+ bytes > \d+, the bound of its stream\)"):
+            codec.decode(huge, stream.kind, stream.max_bytes)
 
 
 def test_an_unknown_corruption_is_named():

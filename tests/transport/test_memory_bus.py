@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from hypothesis import given, settings, strategies as st
 
-from layers.transport import messages as m
+from layers.transport import codec, messages as m, registry
 from layers.transport.bus import (
     DiagnosticCounters, MemoryBus, QueryError, QueryTimeout, publish_diagnostics, MAX_REASONS,
 )
@@ -117,6 +117,48 @@ def test_garbage_is_counted_with_its_reason_and_the_bus_keeps_working():
     }
     snap = d.snapshot(10)
     assert snap.last_rejection.startswith("filter/belief: Belief.probs: must sum to 1 (sum is 1.8")
+
+
+def padded(msg: m.Message, size: int) -> bytes:
+    """``msg``'s JSON grown to ``size`` bytes with whitespace before its closing brace: still
+    the same valid message (JSON allows the whitespace), only longer."""
+    data = codec.encode(msg)
+    return data[:-1] + b" " * (size - len(data)) + b"}"
+
+
+def test_a_payload_over_its_streams_bound_is_refused_unread_and_one_at_the_bound_passes():
+    bus = MemoryBus()
+    got = []
+    bus.subscribe("control/localization", m.Localization, got.append)
+    loc = m.Localization(stamp_ns=1, x_m=1.0, y_m=2.0, yaw_rad=0.0, covariance=((0.1, 0, 0), (0, 0.1, 0), (0, 0, 0.1)))
+    bound = registry.stream_for("control/localization").max_bytes
+    assert bound == registry.MAX_BYTES == 65536
+    bus.publish_raw("control/localization", padded(loc, bound))
+    bus.publish_raw("control/localization", padded(loc, bound + 1))    # the same message, one byte more
+    assert got == [loc]
+    assert bus.diagnostics.rejected == {"control/localization: Localization.$: payload too large": 1}
+    assert bus.diagnostics.snapshot(0).last_rejection == (
+        "control/localization: Localization.$: payload too large (65537 bytes > 65536, the bound of its stream)")
+
+
+def test_the_largest_legal_belief_passes_and_a_larger_one_is_refused_by_its_sender():
+    """A belief of n states named with 16 characters, probabilities 0.5, 0.5, 0.0 ..., is
+    ``{"stamp_ns":1,"states":[`` (24 bytes), 19 n - 1 of names and commas, ``],"probs":[`` (11),
+    4 n - 1 of probabilities and commas, ``]}`` (2): 35 + 23 n bytes. The bound of the belief's
+    stream (256 KiB, 262144 bytes) holds n = 11396 (262143 bytes), not 11397 (262166)."""
+    bus = MemoryBus()
+    got = []
+    bus.subscribe("filter/belief", m.Belief, got.append)
+
+    def uniform(n: int) -> m.Belief:
+        return m.Belief(stamp_ns=1, states=tuple(f"s{i:015d}" for i in range(n)), probs=(0.5, 0.5) + (0.0,) * (n - 2))
+
+    assert registry.stream_for("filter/belief").max_bytes == registry.BELIEF_BYTES == 262144
+    assert len(codec.encode(uniform(11396))) == 262143
+    bus.publish("filter/belief", uniform(11396))
+    assert len(got) == 1 and len(got[0].states) == 11396 and bus.diagnostics.rejected == {}
+    with pytest.raises(codec.EncodeError, match=r"cannot encode: Belief\.\$: payload too large \(262166 bytes > 262144"):
+        bus.publish("filter/belief", uniform(11397))
 
 
 def test_callback_errors_are_counted_and_raised_when_strict_only(caplog):

@@ -8,7 +8,7 @@ import jsonschema
 import pytest
 from mcap.reader import make_reader
 
-from layers.transport import messages as m
+from layers.transport import codec, messages as m, registry
 from layers.transport.bus import MemoryBus
 from layers.transport.recording import Recorder, record
 from layers.transport.registry import STREAMS as ALL_STREAMS
@@ -128,6 +128,18 @@ def test_recorder_refuses_unknown_keys_and_after_close(tmp_path):
     assert rec.drops == {"unknown key": 1, "closed": 1}
     ns, rows = read_recording(tmp_path / "x.mcap")
     assert ns == "robot" and rows == []
+
+
+def test_an_oversized_payload_is_counted_unread_and_not_recorded(tmp_path):
+    """Over its stream's bound a payload is refused as every subscriber refuses it, before it is
+    decoded: the recording keeps only valid messages (its channels' schemas hold for each)."""
+    rec = Recorder(tmp_path / "x.mcap")
+    good = codec.encode(belief(1, 0.5))
+    assert rec.write("filter/belief", good)
+    assert not rec.write("filter/belief", good[:-1] + b" " * registry.BELIEF_BYTES + b"}")
+    rec.close()
+    assert rec.drops == {"filter/belief: Belief.$: payload too large": 1}
+    assert [d for _, _, d in read_recording(tmp_path / "x.mcap")[1]] == [good]
 
 
 def test_the_run_is_described_in_the_metadata_also_of_a_cut_off_file(tmp_path):

@@ -13,7 +13,7 @@ import zenoh
 
 from layers.transport import codec, messages as m
 from layers.transport.bus import QueryError, QueryTimeout
-from layers.transport.registry import STREAMS as ALL_STREAMS
+from layers.transport.registry import MAX_BYTES, STREAMS as ALL_STREAMS
 from layers.transport.zenoh_bus import (
     ConfigError, SessionError, ZenohBus, add_arguments, free_port, is_loopback, open_bus, open_router, run_router,
     wait_for, zenoh_config,
@@ -85,6 +85,21 @@ def test_garbage_is_rejected_with_reason_and_subscriber_keeps_working(buses):
         "control/speech: Speech.utterances: must include 'silence'": 1,
         "control/speech: Speech.$: invalid JSON": 1,
     }
+
+
+def test_a_payload_over_its_bound_is_refused_unread_by_a_zenoh_subscriber(buses, samples):
+    """The bound is checked where ZenohBus hands a payload to a typed subscriber, as on MemoryBus
+    (on a reliable stream, so that the oversized payload surely arrives)."""
+    a, b = buses
+    got = []
+    b.subscribe("reasoner/decision", m.Decision, got.append)
+    settle(a, b)
+    good = samples[m.Decision]
+    data = codec.encode(good)
+    a.publish_raw("reasoner/decision", data[:-1] + b" " * (MAX_BYTES + 1 - len(data)) + b"}")
+    a.publish("reasoner/decision", good)
+    assert wait_for(lambda: got == [good] and b.diagnostics.rejected_total == 1)
+    assert b.diagnostics.rejected == {"reasoner/decision: Decision.$: payload too large": 1}
 
 
 def test_query_reply_timeout_and_error(buses):
