@@ -18,7 +18,12 @@ without. For each it reports:
   last sample while running) and the largest, with the growth end/start; a restarted process
   counts from its first incarnation's start to its last one's end; also half way, so that a leak
   (still growing in the second half) tells itself from a high-water mark; ``memory.png`` plots
-  every process's RSS over the run;
+  every process's RSS over the run. A ``corrupt`` fault's ``huge`` payloads (1 MiB each) step
+  up the memory of the processes that send or receive them and of the router: that is Zenoh's
+  own path, not decoding (``benchmarks/oversized.py``, 2026-12-18: nine of them gave a
+  subscriber +21 MB whether it decoded them or refused them by size unread, +20 to +39 MB when
+  its Zenoh callback did nothing with them, and the router, which runs no Python on payloads,
+  +37 to +47 MB; a second and a third burst added nothing: a high-water mark);
 - **scores**: ``layers report --json`` on each recording (layers.experiment's scoring from the
   ground truth), side by side.
 

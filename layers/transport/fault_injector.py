@@ -17,8 +17,9 @@ What the faults did is published on ``faults/effect/{process}/{fault id}``, so t
 has it next to its effects, and latched per fault: a process that (re)starts while several
 faults are active learns of each of them (one latched key per process would hold only the
 latest report, and a late joiner would wait for a stream that an earlier fault still holds).
-Fault ids are one key chunk (:func:`~layers.transport.link_faults.check_fault_id`). Reports go: when a fault first touches a payload of this process (``active=True``,
-``params``: ``id``, ``process``, ``first_ns``, and ``keys``: ``key=1``, the key it touched) and,
+Fault ids are one key chunk (:func:`~layers.transport.link_faults.check_fault_id`). Reports go
+out when a fault first touches a payload of this process (``active=True``, ``params``: ``id``,
+``process``, ``first_ns``, and ``keys``: ``key=1``, the key it touched) and,
 if it touched any, once, when its window is over (the process publishes something stamped at or
 after its end) or it is lifted (``active=False``, with ``affected``, the number of payloads it
 touched, and ``keys``, ``key=count`` pairs). An injection event that does not describe a valid
