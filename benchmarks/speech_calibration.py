@@ -15,6 +15,10 @@ replaces the calibration of kb/waiter/speech_sphinx.toml.
 
     python benchmarks/speech_calibration.py                       # ~6000 decodes: 10-20 min
     python benchmarks/speech_calibration.py --write-kb --cache /tmp/speech.npz
+    # on two cores: one run per group of SNRs (same seed and sizes), then fit on them pooled
+    python benchmarks/speech_calibration.py --snrs=0,-10,15,20 --cache /tmp/a.npz ... &
+    python benchmarks/speech_calibration.py --snrs=-5,5,10 --cache /tmp/b.npz ... ; wait
+    python benchmarks/speech_calibration.py --cache /tmp/a.npz --cache /tmp/b.npz ... --write-kb
 """
 
 from __future__ import annotations
@@ -61,6 +65,19 @@ def collect(listener: SphinxListener, speakers: list, snrs: list[float], n: int,
     return {k: np.array(v) for k, v in rows.items()}
 
 
+def read_caches(paths: list[Path]) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """The train and test utterances of the caches ``paths``, pooled."""
+    parts: dict[str, dict[str, list[np.ndarray]]] = {"train": {}, "test": {}}
+    for path in paths:
+        z = np.load(path)
+        for k in z.files:
+            split, _, name = k.partition("_")
+            parts[split].setdefault(name, []).append(z[k])
+        print(f"read {path}", file=sys.stderr)
+    train, test = ({k: np.concatenate(v) for k, v in parts[s].items()} for s in ("train", "test"))
+    return train, test
+
+
 def metrics(p: np.ndarray, true: np.ndarray) -> dict[str, float]:
     top = p.argmax(axis=1)
     conf = p.max(axis=1)
@@ -92,7 +109,9 @@ def toml_table(table: CalibrationTable, labels: tuple[str, ...], results: list[s
                 f"curve_silence = {c.curve_silence:.6g}",
                 f"slope_word = {c.slope_word:.6g}", f"curve_word = {c.curve_word:.6g}", f"c_silence = {c.c_silence:.6g}", f"c_word = {c.c_word:.6g}",
                 f"c_alone = {c.c_alone:.6g}", f"temperature = {c.temperature:.6g}",
-                f"gap = {c.gap:.6g}", f"floor = {c.floor:.6g}", f"bias = {{ {bias} }}", ""]
+                f"gap = {c.gap:.6g}", f"floor = {c.floor:.6g}", f"top_c_silence = {c.top_c_silence:.6g}",
+                f"top_slope_silence = {c.top_slope_silence:.6g}", f"top_c_word = {c.top_c_word:.6g}",
+                f"top_slope_word = {c.top_slope_word:.6g}", f"bias = {{ {bias} }}", ""]
     return "\n".join(out)
 
 
@@ -103,7 +122,9 @@ def main() -> int:
     ap.add_argument("--n-test", type=int, default=400, help="utterances per SNR to measure on (default %(default)s)")
     ap.add_argument("--speakers", type=int, default=40, help="speakers in each pool (default %(default)s)")
     ap.add_argument("--seed", type=int, default=17)
-    ap.add_argument("--cache", type=Path, help="npz of decoded utterances: read if it exists, else written")
+    ap.add_argument("--cache", type=Path, action="append", default=[],
+                    help="npz of decoded utterances: read if it exists, else written; given more than once, "
+                         "every file is read and their utterances pooled (runs over disjoint SNRs, in parallel)")
     ap.add_argument("--png", type=Path, default=REPO / "benchmarks" / "figures" / "speech_reliability.png")
     ap.add_argument("--write-kb", action="store_true", help=f"write the fitted table into {KB_FILE.relative_to(REPO)}")
     args = ap.parse_args()
@@ -115,11 +136,11 @@ def main() -> int:
     silence = labels.index(SILENCE)
     rng = np.random.default_rng(args.seed)
     listener = SphinxListener.factory(config, args.seed)(rng)
-    if args.cache and args.cache.exists():
-        z = np.load(args.cache)
-        train = {k[6:]: z[k] for k in z.files if k.startswith("train_")}
-        test = {k[5:]: z[k] for k in z.files if k.startswith("test_")}
-        print(f"read {args.cache}", file=sys.stderr)
+    missing = [c for c in args.cache if not c.exists()]
+    if len(args.cache) > 1 and missing:
+        ap.error(f"--cache {missing[0]}: no such file (several caches are read, never written)")
+    if args.cache and not missing:
+        train, test = read_caches(args.cache)
     else:
         pools = [[config.voices.draw(np.random.default_rng((args.seed, pool, i))) for i in range(args.speakers)]
                  for pool in (1, 2)]
@@ -131,7 +152,7 @@ def main() -> int:
         print(f"{len(train['true']) + len(test['true'])} utterances, {audio:.0f} s of audio, synthesised, mixed and "
               f"decoded in {cpu:.0f} s of CPU ({audio / cpu:.1f}x real time)", file=sys.stderr)
         if args.cache:
-            np.savez(args.cache, **{f"train_{k}": v for k, v in train.items()},
+            np.savez(args.cache[0], **{f"train_{k}": v for k, v in train.items()},
                      **{f"test_{k}": v for k, v in test.items()})
     snrs = sorted(set(train["snr"].tolist()))
 
@@ -145,8 +166,13 @@ def main() -> int:
         f"{when}: maximum likelihood per SNR (sim/speech_calibration.py fit_calibration) on {n_train} utterances per SNR "
         f"from {args.speakers} speakers, labels uniform over {list(labels)} ({SILENCE}: cafeteria noise alone); "
         f"measured on {n_test} per SNR from {args.speakers} other speakers; "
-        f"python benchmarks/speech_calibration.py --n-train {n_train} --n-test {n_test} --speakers {args.speakers} "
-        f"--seed {args.seed} --write-kb"))
+        + (f"python benchmarks/speech_calibration.py --n-train {n_train} --n-test {n_test} --speakers {args.speakers} "
+           f"--seed {args.seed} --write-kb" if len(args.cache) < 2 else
+           "decoded in parallel runs, one per group of SNRs, then pooled: " + "; ".join(
+               f"--snrs={','.join(f'{s:g}' for s in sorted(set(np.load(c)['train_snr'].tolist())))} "
+               f"--cache {c.name}" for c in args.cache)
+           + f" (each with --n-train {n_train} --n-test {n_test} --speakers {args.speakers} --seed {args.seed}), "
+           f"then python benchmarks/speech_calibration.py {' '.join(f'--cache {c.name}' for c in args.cache)} --write-kb")))
 
     lines = [f"calibration of the sphinx backend on held-out speakers ({n_test} utterances per SNR; ECE with 10 "
              "bins; floor: the top-label ECE of a perfectly calibrated recogniser with these confidences and "

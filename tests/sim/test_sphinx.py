@@ -2,6 +2,7 @@
 
 import math
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -86,6 +87,24 @@ def test_calibration_by_hand():
         cal(bias=(0.0, 1.0)).check(SPEECH_LABELS)
 
 
+def test_top_label_calibration_by_hand():
+    # silence on the decoder's top by 1 per frame but not believed (c_silence low): the label
+    # reported on top is a word, whose probability the garbage word's d, e then rescale
+    c = cal(c_silence=-3.0, top_c_silence=0.5, top_slope_silence=2.0, top_c_word=-9.0, top_slope_word=0.1)
+    s = np.array([[-900.0, -1000.0, *[-np.inf] * 4]])
+    plain = replace(c, top_c_silence=0.0, top_slope_silence=1.0).distribution(s, 100)[0]
+    r = int(plain.argmax())
+    assert r == 1                                                      # want, not silence
+    new = sig(0.5 + 2.0 * math.log(plain[1] / (1 - plain[1])))
+    expect = plain * (1 - new) / (1 - plain[1])
+    expect[1] = new
+    p = c.distribution(s, 100)[0]
+    assert np.allclose(p, expect) and math.isclose(p.sum(), 1.0)
+    # d = 0, e = 1 (the defaults) leave the distribution as it is
+    assert np.allclose(plain, replace(c, top_c_silence=0.0, top_slope_silence=1.0, top_c_word=0.0,
+                                      top_slope_word=1.0).distribution(s, 100)[0])
+
+
 def test_table_interpolates_between_snrs_and_holds_outside():
     lo = cal(temperature=1.0, gap=1.0, floor=0.1, c_word=0.0, bias=(0.0,) * 6)
     hi = cal(temperature=100.0, gap=100.0, floor=0.001, c_word=2.0, bias=(0.0, 2.0, 0.0, 0.0, 0.0, 0.0))
@@ -114,6 +133,30 @@ def test_fit_recovers_the_calibration_that_drew_the_labels():
     assert abs(fitted.curve_word) < 0.01 and abs(fitted.curve_silence) < 0.01
     assert abs(fitted.c_word + 0.5) < 0.3 and abs(fitted.c_alone - 2.0) < 0.3
     assert 3.5 < fitted.temperature < 7.0 and max(abs(b) for b in fitted.bias) < 0.3 and fitted.floor < 0.02
+    # with the top-label step (which the truth did without), the distribution is the truth's
+    assert np.abs(fitted.distribution(scores, frames) - p).sum(axis=1).mean() < 0.08
+
+
+def test_fit_calibrates_the_label_reported_on_top():
+    # drawn from a distribution whose reported top is rescaled: the first stage alone leaves the
+    # top label's confidence 0.01 below how often it is right; with the second, within 0.005
+    rng = np.random.default_rng(8)
+    n, K, frames = 4000, 6, 100
+    truth = cal(slope_silence=0.1, curve_silence=0.0, slope_word=0.3, curve_word=0.0, c_silence=-1.0, c_word=0.0,
+                c_alone=2.0, temperature=5.0, gap=20.0, bias=(0.0,) * K, floor=0.0,
+                top_c_silence=0.8, top_slope_silence=1.5, top_c_word=0.4, top_slope_word=1.2)
+    scores = rng.normal(0.0, 500.0, size=(n, K))
+    scores[rng.random((n, K)) < 0.5] = -np.inf
+    scores[np.arange(n), rng.integers(K, size=n)] = 0.0
+    labels = (truth.distribution(scores, frames).cumsum(axis=1) < rng.random((n, 1))).sum(axis=1)
+    fitted = fit_calibration(scores, np.full(n, frames), labels)
+    first = replace(fitted, top_c_silence=0.0, top_slope_silence=1.0, top_c_word=0.0, top_slope_word=1.0)
+
+    def gap(c):
+        p = c.distribution(scores, frames)
+        return abs(p.max(axis=1).mean() - np.mean(p.argmax(axis=1) == labels))
+
+    assert gap(fitted) < 0.005 and gap(first) > 0.01
 
 
 def test_waiter_kb_table_reads_and_every_error_names_the_file_and_key(tmp_path):
