@@ -18,7 +18,7 @@ replaces the calibration of kb/waiter/speech_sphinx.toml.
     # on two cores: one run per group of SNRs (same seed and sizes), then fit on them pooled
     python benchmarks/speech_calibration.py --snrs=0,-10,15,20 --cache /tmp/a.npz ... &
     python benchmarks/speech_calibration.py --snrs=-5,5,10 --cache /tmp/b.npz ... ; wait
-    python benchmarks/speech_calibration.py --cache /tmp/a.npz --cache /tmp/b.npz ... --write-kb
+    python benchmarks/speech_calibration.py --cache /tmp/a.npz --cache /tmp/b.npz --made "..." --write-kb
 """
 
 from __future__ import annotations
@@ -125,6 +125,8 @@ def main() -> int:
     ap.add_argument("--cache", type=Path, action="append", default=[],
                     help="npz of decoded utterances: read if it exists, else written; given more than once, "
                          "every file is read and their utterances pooled (runs over disjoint SNRs, in parallel)")
+    ap.add_argument("--made", help="how the --cache files were decoded (their commands), for the kb's `fitted` "
+                                   "(default: this command's own arguments)")
     ap.add_argument("--png", type=Path, default=REPO / "benchmarks" / "figures" / "speech_reliability.png")
     ap.add_argument("--write-kb", action="store_true", help=f"write the fitted table into {KB_FILE.relative_to(REPO)}")
     args = ap.parse_args()
@@ -163,16 +165,13 @@ def main() -> int:
     when = datetime.date.today().isoformat()
     n_train, n_test = len(train["true"]) // len(snrs), len(test["true"]) // len(snrs)
     table = CalibrationTable(tuple(snrs), tuple(entries), fitted=(
-        f"{when}: maximum likelihood per SNR (sim/speech_calibration.py fit_calibration) on {n_train} utterances per SNR "
-        f"from {args.speakers} speakers, labels uniform over {list(labels)} ({SILENCE}: cafeteria noise alone); "
-        f"measured on {n_test} per SNR from {args.speakers} other speakers; "
-        + (f"python benchmarks/speech_calibration.py --n-train {n_train} --n-test {n_test} --speakers {args.speakers} "
-           f"--seed {args.seed} --write-kb" if len(args.cache) < 2 else
-           "decoded in parallel runs, one per group of SNRs, then pooled: " + "; ".join(
-               f"--snrs={','.join(f'{s:g}' for s in sorted(set(np.load(c)['train_snr'].tolist())))} "
-               f"--cache {c.name}" for c in args.cache)
-           + f" (each with --n-train {n_train} --n-test {n_test} --speakers {args.speakers} --seed {args.seed}), "
-           f"then python benchmarks/speech_calibration.py {' '.join(f'--cache {c.name}' for c in args.cache)} --write-kb")))
+        f"{when}: maximum likelihood per SNR (sim/speech_calibration.py fit_calibration) on {n_train} utterances per SNR, "
+        f"labels uniform over {list(labels)} ({SILENCE}: cafeteria noise alone); "
+        f"measured on {n_test} per SNR from other speakers; "
+        + (args.made + f"; then python benchmarks/speech_calibration.py "
+           f"{' '.join(f'--cache {c.name}' for c in args.cache)} --write-kb" if args.made else
+           f"from {args.speakers} speakers in each pool; python benchmarks/speech_calibration.py --n-train {n_train} "
+           f"--n-test {n_test} --speakers {args.speakers} --seed {args.seed} --write-kb")))
 
     lines = [f"calibration of the sphinx backend on held-out speakers ({n_test} utterances per SNR; ECE with 10 "
              "bins; floor: the top-label ECE of a perfectly calibrated recogniser with these confidences and "
