@@ -15,9 +15,11 @@ label alone in the list), and a temperature ``T`` and biases ``b`` for the other
 
 The last line is top-label calibration of what is reported: when a garbage word is on the
 decoder's top and not believed, the label reported on top is the runner-up, whose probability
-came from the temperature, fitted for every label at once and not for being the one on top
-(measured at +5 dB, 1200 utterances: right 0.62 of the time at a mean confidence of 0.55; with
-the last line 0.62 and 0.62, and the top-label ECE 0.050 -> 0.030 on held-out speakers).
+came from the temperature, fitted for every label at once and not for being the one on top.
+Measured on 3000 utterances per SNR from held-out speakers (fitted on 2400, December 2026), the
+top-label ECE without -> with the last line: -5 dB 0.064 -> 0.048, 0 dB 0.063 -> 0.025 (right
+0.41 of the time at a mean confidence of 0.36 without it, 0.41 with), +5 dB 0.040 -> 0.045,
+within 0.003 elsewhere; the log-likelihood of the truth better or equal at every SNR.
 
 The parameters are fitted by maximum likelihood on utterances at one SNR
 (:func:`fit_calibration`: the first three lines, then the last on them), one set per SNR (:class:`CalibrationTable`: at an SNR where words
