@@ -219,17 +219,15 @@ def check_kind(key: str, kind: type[Message], *, reply: bool = False) -> registr
 
 
 def receiver(
-    counters: DiagnosticCounters, stream: registry.Stream, callback: Callable[[M], None], strict: bool
+    counters: DiagnosticCounters, kind: type[M], callback: Callable[[M], None], strict: bool, max_bytes: int
 ) -> Callable[[str, bytes], None]:
-    """A raw callback ``(rel_key, data)`` that counts, decodes as ``stream``'s type (refusing
-    what is longer than its bound unread), rejects garbage, and calls back: the one place where
-    payloads enter a typed subscriber, on every bus.
+    """A raw callback ``(rel_key, data)`` that counts, decodes as ``kind`` (refusing what is
+    longer than ``max_bytes``, its stream's bound, unread), rejects garbage, and calls back: the
+    one place where payloads enter a typed subscriber, on every bus.
 
     An exception raised by ``callback`` is logged and counted under reason 'callback error';
     with ``strict`` it is re-raised (MemoryBus tests should fail loudly on a node's bug).
     """
-
-    kind, max_bytes = stream.kind, stream.max_bytes
 
     def on_payload(key: str, data: bytes) -> None:
         counters.count_received(key)
@@ -468,7 +466,7 @@ class MemoryBus(SessionBase):
 
     def subscribe(self, key: str, kind: type[M], callback: Callable[[M], None]) -> Handle:
         stream = check_kind(key, kind)
-        return self.subscribe_raw(key, receiver(self.diagnostics, stream, callback, self.strict), count=False)
+        return self.subscribe_raw(key, receiver(self.diagnostics, kind, callback, self.strict, stream.max_bytes), count=False)
 
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None], *, count: bool = True) -> Handle:
         """Call ``callback(rel_key, data)`` for every payload on keys matching ``key``."""

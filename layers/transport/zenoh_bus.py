@@ -296,7 +296,7 @@ class ZenohBus(SessionBase):
 
     def subscribe(self, key: str, kind: type[M], callback: Callable[[M], None]) -> Handle:
         stream = check_kind(key, kind)
-        return self._subscribe(key, receiver(self.diagnostics, stream, callback, strict=False))
+        return self._subscribe(key, receiver(self.diagnostics, kind, callback, strict=False, max_bytes=stream.max_bytes))
 
     def subscribe_raw(self, key: str, callback: Callable[[str, bytes], None]) -> Handle:
         """Call ``callback(rel_key, data)`` for every payload on keys matching ``key``."""
