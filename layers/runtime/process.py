@@ -85,7 +85,9 @@ def serve(node: Node, bus: Bus, stop: threading.Event, process: str | None = Non
     for a :class:`~layers.transport.node.Driver` (whose ``run`` starts it, then ticks), the token
     is declared once :meth:`~layers.transport.node.Node.start` has returned, so a process that is
     alive has declared its subscriptions (the simulator its skill goals' before its first tick);
-    for any other node, before ``run``.
+    for any other node that starts itself in its ``run`` (one that overrides ``start``: replay,
+    whose ``start`` declares its control queryable), likewise once ``start`` has returned; for
+    a node that does neither, before ``run``.
     True if the node returned by itself or after ``stop``; False if it was still running after
     the grace period. Raises :class:`NodeFailed` if the node raised.
     """
@@ -104,7 +106,8 @@ def serve(node: Node, bus: Bus, stop: threading.Event, process: str | None = Non
                     stop.wait()
                 finally:
                     node.close()
-            elif isinstance(node, Driver):   # its run starts it first: alive once start has returned
+            elif isinstance(node, Driver) or (isinstance(node, Node) and type(node).start is not Node.start):
+                # its run starts it first: alive once start has returned
                 start = node.start
 
                 def start_then_ready(b: Bus) -> None:

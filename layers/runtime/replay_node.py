@@ -31,7 +31,7 @@ from typing import Sequence
 from layers.clock import TICK_NS
 from layers.runtime.vocabulary import parse_rate
 from layers.transport import keyexpr, registry
-from layers.transport.bus import Bus
+from layers.transport.bus import Bus, Handle
 from layers.transport.messages import Clock, Control, ControlState
 from layers.transport.node import Node
 from layers.transport.recording import read_recordings, split_parts
@@ -88,6 +88,7 @@ class ReplayNode(Node):
         self._steps = 0
         self._now_ns = 0
         self._wake = threading.Event()
+        self._handle: Handle | None = None
 
     def _renamed(self, key: str) -> str:
         for source, target in self.remap:
@@ -124,8 +125,19 @@ class ReplayNode(Node):
                     "loops": self.loops, "rate": self.rate or 0.0},
         )
 
+    def start(self, bus: Bus) -> None:
+        """Declare the control queryable (before the process says it is alive, so that a query
+        sent once ``replay`` is alive finds it)."""
+        self._handle = bus.queryable("replay/control", Control, self._on_control)
+
+    def close(self) -> None:
+        handle, self._handle = self._handle, None
+        if handle is not None:
+            handle.close()
+
     def run(self, bus: Bus, stop: threading.Event) -> None:
-        handle = bus.queryable("replay/control", Control, self._on_control)
+        """Start, play (and loop) until done or ``stop``, close."""
+        self.start(bus)
         try:
             while not stop.is_set():
                 self._play_once(bus, stop)
@@ -133,7 +145,7 @@ class ReplayNode(Node):
                     break
                 self.loops += 1
         finally:
-            handle.close()
+            self.close()
 
     def _play_once(self, bus: Bus, stop: threading.Event) -> None:
         if not self.rows:

@@ -7,6 +7,7 @@ import time
 
 import pytest
 
+from layers.runtime.process import serve
 from layers.runtime.replay_node import ReplayNode
 from layers.transport import codec, messages as m
 from layers.transport.bus import MemoryBus
@@ -117,6 +118,33 @@ def test_replay_control_pause_and_step(tmp_path):
         stop.set()
         thread.join(5.0)
     assert node.played == 6 and node.state().state == "finished"
+
+
+def test_replay_is_declared_alive_only_once_its_control_answers(tmp_path):
+    """A client that waits for ``replay`` to be alive and then queries its control must find the
+    queryable (over Zenoh, a query sent before it is declared gets no reply at all)."""
+    path = tmp_path / "rec.mcap"
+    make_recording(path, n=5)
+    bus = MemoryBus(process="replay")
+    declare = bus.queryable
+
+    def slow_queryable(*args, **kwargs):            # a loaded machine: the declaration comes late
+        time.sleep(0.3)
+        return declare(*args, **kwargs)
+
+    bus.queryable = slow_queryable
+    states: list[str] = []
+
+    def on_alive(name: str, alive: bool) -> None:
+        if alive:
+            states.append(bus.query("replay/control", m.Control(stamp_ns=0, command="status", count=1),
+                                    m.ControlState, 1.0).state)
+
+    bus.watch_alive(on_alive)
+    stop = threading.Event()
+    threading.Timer(0.8, stop.set).start()
+    assert serve(ReplayNode(path, rate=None, paused=True), bus, stop, diagnostics_period_s=10.0) is True
+    assert states == ["paused"]
 
 
 def test_replay_control_over_zenoh(spawn, router, client, tmp_path):
