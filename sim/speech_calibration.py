@@ -101,6 +101,13 @@ calibrate the label reported on top (module docstring); ``d = 0, e = 1`` leaves 
                      silence: int = 0) -> np.ndarray:
         """``P`` (n, K), rows summing to 1, for score rows ``scores`` (n, K) of utterances of
         ``frames`` frames; ``silence`` is the index of the silence label."""
+        p, sil = self.first_stage(scores, frames, silence)
+        return self.top_label(p, sil)
+
+    def first_stage(self, scores: np.ndarray, frames: np.ndarray | int,
+                    silence: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """The distribution before the top-label step (every line of the docstring but the last
+        two), and for each row whether a garbage word is on the decoder's top."""
         s = np.atleast_2d(np.asarray(scores, dtype=float))
         n, K = s.shape
         f = np.maximum(np.broadcast_to(np.asarray(frames, dtype=float), (n,)), 1.0)[:, None]
@@ -122,7 +129,10 @@ calibrate the label reported on top (module docstring); ``d = 0, e = 1`` leaves 
         rest = np.exp(z)
         p = rest / rest.sum(axis=1, keepdims=True) * (1.0 - p_top)[:, None]
         p[rows, top] = p_top
-        p = (1.0 - self.floor) * p + self.floor / K
+        return (1.0 - self.floor) * p + self.floor / K, sil
+
+    def top_label(self, p: np.ndarray, sil: np.ndarray) -> np.ndarray:
+        """The top-label step on :meth:`first_stage`'s ``p`` and ``sil``."""
         return _recalibrate_top(p, np.where(sil, self.top_c_silence, self.top_c_word),
                                 np.where(sil, self.top_slope_silence, self.top_slope_word))
 
@@ -277,8 +287,10 @@ def fit_calibration(scores: np.ndarray, frames: np.ndarray, true: np.ndarray, si
         return replace(first, top_c_silence=float(x[0]), top_slope_silence=float(x[1]), top_c_word=float(x[2]),
                        top_slope_word=float(x[3]))
 
+    p1, sil = first.first_stage(s, f, silence)   # held: only the top-label step changes
+
     def top_objective(x: np.ndarray) -> float:
-        p = top(x).distribution(s, f, silence)[np.arange(n), t]
+        p = top(x).top_label(p1, sil)[np.arange(n), t]
         return float(-np.log(np.maximum(p, 1e-300)).mean()
                      + TOP_PRIOR * (x[0] ** 2 + (x[1] - 1) ** 2 + x[2] ** 2 + (x[3] - 1) ** 2))
 
